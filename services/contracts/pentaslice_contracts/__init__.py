@@ -1,0 +1,43 @@
+"""Pentaslice contracts: the typed vocabulary every part of Pentaslice shares.
+
+Only pydantic and the standard library live here, so the API and the printer agent can import it
+without the geometry stack.
+"""
+
+from pentaslice_contracts.errors import (
+    InputError,
+    MeshError,
+    PentasliceError,
+    SettingsError,
+)
+from pentaslice_contracts.profiles import PrinterProfile, builtin_profiles, load_profile
+from pentaslice_contracts.settings import (
+    GcodeSettings,
+    LoadSettings,
+    PathSettings,
+    Settings,
+    SliceSettings,
+    apply_overrides,
+    preset,
+    preset_names,
+    settings_schema,
+)
+
+__all__ = [
+    "GcodeSettings",
+    "InputError",
+    "LoadSettings",
+    "MeshError",
+    "PathSettings",
+    "PentasliceError",
+    "PrinterProfile",
+    "Settings",
+    "SettingsError",
+    "SliceSettings",
+    "apply_overrides",
+    "builtin_profiles",
+    "load_profile",
+    "preset",
+    "preset_names",
+    "settings_schema",
+]

@@ -1,0 +1,103 @@
+"""Printer profiles: the machine a job is sliced for (bed, dialect, nozzle, limits, templates).
+
+Built-in profiles are JSON files in ``profiles/``; a user profile is a JSON file of the same shape
+(missing fields take the defaults below).
+"""
+
+from __future__ import annotations
+
+import difflib
+import json
+from importlib import resources
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from pentaslice_contracts.errors import SettingsError
+
+DEFAULT_START_GCODE = (
+    "M140 S{first_layer_bed_temp_c}\n"
+    "M104 S{first_layer_nozzle_temp_c}\n"
+    "G28 ; home all axes\n"
+    "M190 S{first_layer_bed_temp_c}\n"
+    "M109 S{first_layer_nozzle_temp_c}\n"
+    "G1 Z5 F3000\n"
+)
+DEFAULT_END_GCODE = "M104 S0\nM140 S0\nM107\nG91\nG1 Z5 F600\nG90\nM84\n"
+
+
+class MachineLimits(BaseModel):
+    """Motion limits used by the print-time estimate (and written for firmware that takes them)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    max_accel_xy_mm_s2: float = Field(1000.0, gt=0.0, le=100000.0)
+    max_accel_z_mm_s2: float = Field(200.0, gt=0.0, le=100000.0)
+    max_accel_e_mm_s2: float = Field(5000.0, gt=0.0, le=100000.0)
+    max_speed_xy_mm_s: float = Field(500.0, gt=0.0, le=5000.0)
+    max_speed_z_mm_s: float = Field(12.0, gt=0.0, le=5000.0)
+    max_speed_e_mm_s: float = Field(120.0, gt=0.0, le=5000.0)
+    junction_deviation_mm: float = Field(0.013, gt=0.0, le=1.0)
+
+
+class PrinterProfile(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    name: str = Field(min_length=1, max_length=64)
+    description: str = ""
+    bed_x_mm: float = Field(250.0, gt=0.0, le=5000.0)
+    bed_y_mm: float = Field(250.0, gt=0.0, le=5000.0)
+    height_mm: float = Field(250.0, gt=0.0, le=5000.0)
+    dialect: Literal["marlin", "reprapfirmware", "klipper"] = "marlin"
+    kinematics: Literal["xyz"] = "xyz"
+    nozzle_diameter_mm: float = Field(0.4, gt=0.05, le=3.0)
+    filament_diameter_mm: float = Field(1.75, gt=0.5, le=4.0)
+    limits: MachineLimits = MachineLimits()
+    start_gcode: str = DEFAULT_START_GCODE
+    end_gcode: str = DEFAULT_END_GCODE
+
+
+def _builtin_dir() -> Path:
+    return Path(str(resources.files("pentaslice_contracts").joinpath("profiles")))
+
+
+def builtin_profiles() -> dict[str, PrinterProfile]:
+    profiles = {}
+    for path in sorted(_builtin_dir().glob("*.json")):
+        profile = PrinterProfile.model_validate_json(path.read_text())
+        profiles[profile.name] = profile
+    return profiles
+
+
+def _profile_from_file(path: Path) -> PrinterProfile:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SettingsError(f"cannot read printer profile {path}: {exc}") from None
+    except json.JSONDecodeError as exc:
+        raise SettingsError(f"printer profile {path} is not valid JSON: {exc.msg} at line {exc.lineno}") from None
+    if not isinstance(data, dict):
+        raise SettingsError(f"printer profile {path} must be a JSON object")
+    data.setdefault("name", path.stem)
+    try:
+        return PrinterProfile.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        loc = ".".join(str(p) for p in err["loc"])
+        raise SettingsError(f"printer profile {path}: '{loc}': {err['msg']}") from None
+
+
+def load_profile(name_or_path: str) -> PrinterProfile:
+    """A built-in profile by name, or a profile JSON file by path."""
+    profiles = builtin_profiles()
+    if name_or_path in profiles:
+        return profiles[name_or_path]
+    path = Path(name_or_path)
+    if path.suffix == ".json" or path.exists():
+        if not path.is_file():
+            raise SettingsError(f"printer profile file {path} does not exist")
+        return _profile_from_file(path)
+    close = difflib.get_close_matches(name_or_path, list(profiles), n=3)
+    hint = f"did you mean {', '.join(close)}?" if close else f"built-in: {', '.join(profiles)}"
+    raise SettingsError(f"unknown printer '{name_or_path}'; {hint} (or give a profile .json file)")

@@ -1,0 +1,239 @@
+"""Every user-facing option, defined once: type, unit (in the name), bounds, default, description.
+
+Options are grouped by the pipeline stage that reads them, so a stage receives only its own group.
+Keys are addressed as ``group.option`` (``slice.layer_height_mm``); a bare option name is accepted
+when it is unique across groups.
+"""
+
+from __future__ import annotations
+
+import difflib
+import json
+from importlib import resources
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from pentaslice_contracts.errors import SettingsError
+
+
+class _Group(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid", validate_default=True)
+
+
+class LoadSettings(_Group):
+    """Read by ``load_model``: how the input files become one placed mesh."""
+
+    units: Literal["mm", "in", "m"] = Field("mm", description="Unit the input file is written in.")
+    scale_ratio: float = Field(1.0, gt=0.0, le=1000.0, description="Uniform scale applied after unit conversion.")
+    arrange_spacing_mm: float = Field(
+        5.0, ge=0.0, le=100.0, description="Gap between parts when several inputs are arranged side by side."
+    )
+
+
+class SliceSettings(_Group):
+    """Read by ``slice_layers``: where the layers are and which contour each layer keeps."""
+
+    layer_height_mm: float = Field(0.2, ge=0.02, le=1.0, description="Height of every layer after the first.")
+    first_layer_height_mm: float = Field(0.2, ge=0.02, le=1.0, description="Height of the first layer.")
+    adaptive_layers: bool = Field(False, description="Vary layer height with the surface slope (cusp-height bound).")
+    adaptive_min_height_mm: float = Field(0.08, ge=0.02, le=1.0, description="Thinnest adaptive layer.")
+    adaptive_max_height_mm: float = Field(0.3, ge=0.02, le=1.0, description="Thickest adaptive layer.")
+    adaptive_cusp_height_mm: float = Field(
+        0.05, ge=0.001, le=1.0, description="Largest staircase (cusp) height allowed on sloped surfaces."
+    )
+    contour_mode: Literal["mid", "inside", "outside"] = Field(
+        "mid",
+        description="Section at mid-layer, the intersection (undersize) or union (oversize) of the"
+        " sections at the layer's bottom and top.",
+    )
+    gap_close_mm: float = Field(
+        2.0, ge=0.0, le=20.0, description="Largest gap in a section that is closed to repair an open mesh."
+    )
+
+    @model_validator(mode="after")
+    def _adaptive_bounds(self) -> SliceSettings:
+        if self.adaptive_min_height_mm > self.adaptive_max_height_mm:
+            raise ValueError(
+                f"adaptive_min_height_mm ({self.adaptive_min_height_mm}) must not exceed"
+                f" adaptive_max_height_mm ({self.adaptive_max_height_mm})"
+            )
+        return self
+
+
+InfillPattern = Literal["rectilinear", "grid", "triangles", "concentric", "staggered"]
+
+
+class PathSettings(_Group):
+    """Read by ``plan_paths``: walls, skins, infill and travel."""
+
+    line_width_mm: float = Field(0.4, ge=0.1, le=2.0, description="Extrusion line width.")
+    first_layer_line_width_mm: float = Field(0.4, ge=0.1, le=2.0, description="Line width on the first layer.")
+    wall_count: int = Field(2, ge=0, le=50, description="Number of perimeters.")
+    outer_wall_first: bool = Field(False, description="Print the outer wall before the inner ones.")
+    seam: Literal["aligned", "nearest", "rear"] = Field("aligned", description="Where each wall loop starts.")
+    gap_fill: bool = Field(True, description="Fill regions too thin for a wall with single lines.")
+    top_layers: int = Field(4, ge=0, le=100, description="Solid layers under a top surface.")
+    bottom_layers: int = Field(4, ge=0, le=100, description="Solid layers over a bottom surface.")
+    skin_angle_deg: float = Field(45.0, ge=-180.0, le=180.0, description="Direction of solid skin lines.")
+    infill_pattern: InfillPattern = Field("rectilinear", description="Sparse infill pattern.")
+    infill_density_ratio: float = Field(0.2, ge=0.0, le=1.0, description="Sparse infill density, 0..1.")
+    infill_angle_deg: float = Field(45.0, ge=-180.0, le=180.0, description="Direction of sparse infill lines.")
+    infill_wall_overlap_ratio: float = Field(
+        0.1, ge=-1.0, le=1.0, description="Overlap of infill and skin into the innermost wall, as a part of a line width."
+    )
+    retract_min_travel_mm: float = Field(2.0, ge=0.0, le=100.0, description="Retract on travel longer than this.")
+    retract_on_wall_crossing: bool = Field(True, description="Retract on any travel that crosses a wall.")
+    z_hop_mm: float = Field(0.0, ge=0.0, le=10.0, description="Lift the nozzle by this much on retracted travel.")
+    min_feature_mm: float = Field(
+        0.05, ge=0.0, le=5.0, description="Paths and regions narrower than this are dropped as noise."
+    )
+
+
+class GcodeSettings(_Group):
+    """Read by ``write_gcode``: speeds, temperatures, retraction, cooling and output format."""
+
+    print_speed_mm_s: float = Field(50.0, gt=0.0, le=1000.0, description="Speed of extruding moves.")
+    outer_wall_speed_mm_s: float = Field(50.0, gt=0.0, le=1000.0, description="Speed of the outer wall.")
+    inner_wall_speed_mm_s: float = Field(50.0, gt=0.0, le=1000.0, description="Speed of inner walls.")
+    skin_speed_mm_s: float = Field(50.0, gt=0.0, le=1000.0, description="Speed of top and bottom skins.")
+    infill_speed_mm_s: float = Field(50.0, gt=0.0, le=1000.0, description="Speed of sparse infill.")
+    travel_speed_mm_s: float = Field(150.0, gt=0.0, le=1000.0, description="Speed of travel moves.")
+    first_layer_speed_mm_s: float = Field(25.0, gt=0.0, le=1000.0, description="Speed of every move on layer 1.")
+    nozzle_temp_c: float = Field(210.0, ge=0.0, le=450.0, description="Nozzle temperature.")
+    first_layer_nozzle_temp_c: float = Field(210.0, ge=0.0, le=450.0, description="Nozzle temperature on layer 1.")
+    bed_temp_c: float = Field(60.0, ge=0.0, le=150.0, description="Bed temperature.")
+    first_layer_bed_temp_c: float = Field(60.0, ge=0.0, le=150.0, description="Bed temperature on layer 1.")
+    fan_ratio: float = Field(1.0, ge=0.0, le=1.0, description="Part-cooling fan speed, 0..1.")
+    fan_start_layer: int = Field(2, ge=1, le=1000, description="First layer (1-based) with the fan on.")
+    retract_length_mm: float = Field(1.0, ge=0.0, le=20.0, description="Filament pulled back on retraction.")
+    retract_speed_mm_s: float = Field(35.0, gt=0.0, le=200.0, description="Retraction and prime speed.")
+    min_layer_time_s: float = Field(5.0, ge=0.0, le=600.0, description="Slow down layers faster than this.")
+    min_print_speed_mm_s: float = Field(10.0, gt=0.0, le=1000.0, description="Slowdown never goes below this.")
+    extrusion_multiplier_ratio: float = Field(1.0, gt=0.0, le=3.0, description="Scales every extrusion.")
+    filament_density_g_cm3: float = Field(1.24, gt=0.0, le=25.0, description="Filament density for the mass estimate.")
+    relative_e: bool = Field(True, description="Relative extrusion (M83); absolute (M82) otherwise.")
+    arc_fitting: bool = Field(False, description="Replace runs of points on a circle by G2/G3 arcs.")
+    arc_tolerance_mm: float = Field(0.02, ge=0.001, le=1.0, description="Largest deviation of a fitted arc.")
+    decimal_places: int = Field(3, ge=1, le=6, description="Decimals written for X, Y and Z.")
+
+
+class Settings(_Group):
+    """All settings, one group per stage that reads them."""
+
+    load: LoadSettings = LoadSettings()
+    slice: SliceSettings = SliceSettings()
+    path: PathSettings = PathSettings()
+    gcode: GcodeSettings = GcodeSettings()
+
+
+GROUPS: dict[str, type[_Group]] = {
+    "load": LoadSettings,
+    "slice": SliceSettings,
+    "path": PathSettings,
+    "gcode": GcodeSettings,
+}
+
+
+def all_keys() -> list[str]:
+    """Every valid ``group.option`` key."""
+    return [f"{g}.{name}" for g, model in GROUPS.items() for name in model.model_fields]
+
+
+def _resolve_key(key: str) -> tuple[str, str]:
+    valid = all_keys()
+    if key in valid:
+        group, name = key.split(".", 1)
+        return group, name
+    owners = [k for k in valid if k.split(".", 1)[1] == key]
+    if len(owners) == 1:
+        group, name = owners[0].split(".", 1)
+        return group, name
+    bare = {k.split(".", 1)[1] for k in valid}
+    close = difflib.get_close_matches(key, valid + sorted(bare), n=3, cutoff=0.5)
+    hint = f"; did you mean {', '.join(close)}?" if close else "; `pentaslice settings` lists them"
+    raise SettingsError(f"unknown setting '{key}'{hint}")
+
+
+def _describe_bounds(model: type[_Group], name: str) -> str:
+    field = model.model_fields[name]
+    parts = []
+    for meta in field.metadata:
+        for attr, sym in (("ge", ">="), ("gt", ">"), ("le", "<="), ("lt", "<")):
+            value = getattr(meta, attr, None)
+            if value is not None:
+                parts.append(f"{sym} {value}")
+    return " and ".join(parts)
+
+
+def _validation_reason(exc: ValidationError, group: str) -> str:
+    err = exc.errors()[0]
+    loc = ".".join(str(p) for p in err["loc"])
+    key = f"{group}.{loc}" if loc else group
+    model = GROUPS[group]
+    name = str(err["loc"][0]) if err["loc"] else ""
+    bounds = _describe_bounds(model, name) if name in model.model_fields else ""
+    allowed = f" (allowed: {bounds})" if bounds else ""
+    return f"setting '{key}': {err['msg']}, got {err.get('input')!r}{allowed}"
+
+
+def _parse_value(raw: Any) -> Any:
+    if not isinstance(raw, str):
+        return raw
+    text = raw.strip()
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def apply_overrides(settings: Settings, overrides: dict[str, Any]) -> Settings:
+    """Return a copy of ``settings`` with ``overrides`` (``group.option`` -> value) applied.
+
+    String values are read as JSON where they parse (``0.1``, ``true``), else as plain strings.
+    Raises ``SettingsError`` naming the key, the problem and the allowed range.
+    """
+    changes: dict[str, dict[str, Any]] = {}
+    for key, raw in overrides.items():
+        group, name = _resolve_key(key)
+        changes.setdefault(group, {})[name] = _parse_value(raw)
+    updated: dict[str, _Group] = {}
+    for group, values in changes.items():
+        current = getattr(settings, group).model_dump()
+        current.update(values)
+        try:
+            updated[group] = GROUPS[group].model_validate(current)
+        except ValidationError as exc:
+            raise SettingsError(_validation_reason(exc, group)) from None
+    return settings.model_copy(update=updated)
+
+
+def settings_from_dict(data: dict[str, Any]) -> Settings:
+    """Build settings from a nested ``{group: {option: value}}`` or flat ``{group.option: value}`` dict."""
+    flat: dict[str, Any] = {}
+    for key, value in data.items():
+        if isinstance(value, dict) and key in GROUPS:
+            flat.update({f"{key}.{k}": v for k, v in value.items()})
+        else:
+            flat[key] = value
+    return apply_overrides(Settings(), flat)
+
+
+def settings_schema() -> dict[str, Any]:
+    """JSON schema of every settings group (served by the API, printed by the CLI)."""
+    return Settings.model_json_schema()
+
+
+def preset_names() -> list[str]:
+    files = resources.files("pentaslice_contracts").joinpath("presets").iterdir()
+    return sorted(f.name.removesuffix(".json") for f in files if f.name.endswith(".json"))
+
+
+def preset(name: str) -> dict[str, Any]:
+    """The flat overrides of a built-in preset (``bench-baseline``...)."""
+    if name not in preset_names():
+        raise SettingsError(f"unknown preset '{name}'; built-in presets: {', '.join(preset_names())}")
+    text = resources.files("pentaslice_contracts").joinpath("presets", f"{name}.json").read_text()
+    data: dict[str, Any] = json.loads(text)
+    data.pop("description", None)
+    return data

@@ -1,0 +1,53 @@
+"""The output of ``slice_layers``: one ``Area`` per layer, with what repairing the sections took."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from pentaslice.geometry.types import Area
+
+
+@dataclass(frozen=True)
+class Layer:
+    """One layer: the region to fill between ``z_mm - height_mm`` and ``z_mm``.
+
+    index: 0-based; z_mm: top of the layer (the nozzle height while printing it).
+    """
+
+    index: int
+    z_mm: float
+    height_mm: float
+    area: Area
+
+    @property
+    def bottom_mm(self) -> float:
+        return self.z_mm - self.height_mm
+
+
+@dataclass(frozen=True)
+class SectionRepairs:
+    """What was done to turn raw plane/mesh intersections into closed contours."""
+
+    joined_ends: int = 0
+    """Open chains whose ends were joined to another chain's end within the join tolerance."""
+    closed_gaps: int = 0
+    """Open chains closed by a straight segment across a gap no wider than ``gap_close_mm``."""
+    dropped_chains: int = 0
+    """Open chains that could not be closed (wider gap) and were left out, with a warning."""
+    layers_repaired: int = 0
+    """Layers on which any of the above happened."""
+
+    @property
+    def any(self) -> bool:
+        return bool(self.joined_ends or self.closed_gaps or self.dropped_chains)
+
+
+@dataclass(frozen=True)
+class LayerStack:
+    layers: tuple[Layer, ...]
+    repairs: SectionRepairs = SectionRepairs()
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def height_mm(self) -> float:
+        return self.layers[-1].z_mm if self.layers else 0.0
