@@ -208,15 +208,15 @@ def apply_overrides(settings: Settings, overrides: dict[str, Any]) -> Settings:
     return settings.model_copy(update=updated)
 
 
-def settings_from_dict(data: dict[str, Any]) -> Settings:
-    """Build settings from a nested ``{group: {option: value}}`` or flat ``{group.option: value}`` dict."""
+def flatten_settings(data: dict[str, Any]) -> dict[str, Any]:
+    """``{group: {option: value}}`` (or already flat ``{group.option: value}``) -> flat overrides."""
     flat: dict[str, Any] = {}
     for key, value in data.items():
         if isinstance(value, dict) and key in GROUPS:
             flat.update({f"{key}.{k}": v for k, v in value.items()})
         else:
             flat[key] = value
-    return apply_overrides(Settings(), flat)
+    return flat
 
 
 def settings_schema() -> dict[str, Any]:

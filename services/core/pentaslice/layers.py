@@ -32,14 +32,15 @@ class SectionRepairs:
     """Open chains whose ends were joined to another chain's end within the join tolerance."""
     closed_gaps: int = 0
     """Open chains closed by a straight segment across a gap no wider than ``gap_close_mm``."""
-    dropped_chains: int = 0
-    """Open chains that could not be closed (wider gap) and were left out, with a warning."""
+    wide_gaps: int = 0
+    """Gaps wider than ``gap_close_mm`` closed anyway (nothing is dropped), with a warning."""
+    widest_gap_mm: float = 0.0
     layers_repaired: int = 0
     """Layers on which any of the above happened."""
 
     @property
     def any(self) -> bool:
-        return bool(self.joined_ends or self.closed_gaps or self.dropped_chains)
+        return bool(self.joined_ends or self.closed_gaps or self.wide_gaps)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,111 @@
+"""``slice_layers``: a mesh becomes a stack of layers, each an ``Area`` of islands with holes."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import manifold3d as mf
+import numpy as np
+from pentaslice_contracts import MeshError, SliceSettings
+
+from pentaslice.geometry.polygons import from_cross_section, rings_to_cross_section
+from pentaslice.geometry.tolerance import DEFAULT_TOLERANCE, Tolerance
+from pentaslice.geometry.types import FloatArray, Mesh
+from pentaslice.layers import Layer, LayerStack, SectionRepairs
+from pentaslice.stages.slicing.heights import layer_tops
+from pentaslice.stages.slicing.repair import close_chains
+from pentaslice.stages.slicing.sections import Chains, clear_planes, link_sections
+
+__all__ = ["slice_layers"]
+
+Progress = Callable[[float], None]
+
+
+def _cut_planes(mesh: Mesh, tops: FloatArray, mode: str, tol: Tolerance) -> tuple[FloatArray, list[tuple[int, int]]]:
+    """The planes to cut at, and for each layer the (low, high) plane indices it combines."""
+    bottoms = np.r_[0.0, tops[:-1]]
+    zmin, zmax = float(mesh.bounds[0, 2]), float(mesh.bounds[1, 2])
+    if mode == "mid":
+        # The last layer may reach above the model: cut in the middle of the part it does hold.
+        wanted = (bottoms + np.minimum(tops, zmax)) / 2.0
+        pairs = [(i, i) for i in range(len(tops))]
+    else:
+        wanted = np.r_[bottoms[:1], tops]
+        pairs = [(i, i + 1) for i in range(len(tops))]
+    # A layer that pokes out above the model still prints the model's top section.
+    margin = min(10 * tol.plane_offset_mm, (zmax - zmin) / 4)
+    wanted = np.clip(wanted, zmin + margin, zmax - margin)
+    return clear_planes(mesh.vertices[:, 2], wanted, tol.plane_offset_mm), pairs
+
+
+def _plane_sections(
+    chains: Chains, n_planes: int, settings: SliceSettings, tol: Tolerance, progress: Progress | None
+) -> tuple[list[mf.CrossSection], SectionRepairs, int]:
+    order = np.argsort(chains.plane, kind="stable")
+    bounds = np.searchsorted(chains.plane[order], np.arange(n_planes + 1))
+    sections: list[mf.CrossSection] = []
+    joined = bridged = wide = repaired_planes = 0
+    widest = 0.0
+    for j in range(n_planes):
+        ids = order[bounds[j] : bounds[j + 1]]
+        rings = [chains.chain(int(c)) for c in ids if chains.closed[c]]
+        open_chains = [chains.chain(int(c)) for c in ids if not chains.closed[c]]
+        if open_chains:
+            closure = close_chains(open_chains, tol.join_mm, settings.gap_close_mm)
+            rings.extend(closure.rings)
+            joined, bridged = joined + closure.joined, bridged + closure.bridged
+            wide += closure.wide
+            widest = max(widest, closure.widest_mm)
+            repaired_planes += 1
+        # Overlapping shells and inverted pieces are resolved by the non-zero rule: any point
+        # wrapped by material counts as inside, as in PrusaSlicer and Cura.
+        section = rings_to_cross_section(rings, "nonzero")
+        sections.append(section.simplify(tol.simplify_mm))
+        if progress is not None and j % 16 == 0:
+            progress(j / n_planes)
+    repairs = SectionRepairs(joined, bridged, wide, widest, repaired_planes)
+    return sections, repairs, repaired_planes
+
+
+def _combine(low: mf.CrossSection, high: mf.CrossSection, mode: str) -> mf.CrossSection:
+    if mode == "inside":
+        return low ^ high  # undersize: only what both the layer's bottom and top sections cover
+    if mode == "outside":
+        return low + high  # oversize: everything either section covers
+    return low
+
+
+def slice_layers(
+    mesh: Mesh, settings: SliceSettings, tol: Tolerance = DEFAULT_TOLERANCE, progress: Progress | None = None
+) -> LayerStack:
+    """Slice ``mesh`` (mm, resting on z = 0) into layers.
+
+    The contour of each layer is the section at mid-layer (``contour_mode='mid'``), or the
+    intersection (``inside``) or union (``outside``) of the sections at its bottom and top.
+    Open and non-manifold meshes are repaired section by section; the stack reports how.
+    """
+    if len(mesh.faces) == 0:
+        raise MeshError("the model has no triangles to slice")
+    height = float(mesh.bounds[1, 2] - mesh.bounds[0, 2])
+    if height <= 0:
+        raise MeshError("the model is flat (zero height): nothing to slice")
+    tops = layer_tops(mesh, settings)
+    planes, pairs = _cut_planes(mesh, tops, settings.contour_mode, tol)
+    unique, inverse = np.unique(planes, return_inverse=True)
+    chains = link_sections(mesh, unique)
+    sections, repairs, _ = _plane_sections(chains, len(unique), settings, tol, progress)
+    layers = []
+    previous = 0.0
+    for i, (lo, hi) in enumerate(pairs):
+        section = _combine(sections[inverse[lo]], sections[inverse[hi]], settings.contour_mode)
+        top = float(tops[i])
+        layers.append(Layer(i, top, top - previous, from_cross_section(section, tol.min_area_mm2)))
+        previous = top
+    warnings = []
+    if repairs.wide_gaps:
+        warnings.append(
+            f"the mesh has holes: {repairs.wide_gaps} section gaps wider than slice.gap_close_mm ="
+            f" {settings.gap_close_mm} mm (widest {repairs.widest_gap_mm:.1f} mm) were closed with straight"
+            " lines; check those layers or repair the mesh"
+        )
+    return LayerStack(tuple(layers), repairs, tuple(warnings))
