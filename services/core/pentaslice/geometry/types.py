@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -39,12 +40,14 @@ class Mesh:
         """(m, 3, 3) float64 mm: the corner coordinates of every face."""
         return self.vertices[self.faces]
 
-    @property
+    @cached_property
     def bounds(self) -> FloatArray:
         """(2, 3) float64 mm: min and max corner."""
         if len(self.vertices) == 0:
             return np.zeros((2, 3))
-        return np.array([self.vertices.min(axis=0), self.vertices.max(axis=0)])
+        out = np.array([self.vertices.min(axis=0), self.vertices.max(axis=0)])
+        out.flags.writeable = False
+        return out
 
     def translated(self, offset: FloatArray) -> Mesh:
         return Mesh(self.vertices + np.asarray(offset, dtype=np.float64), self.faces)

@@ -43,13 +43,14 @@ def _plane_sections(
 ) -> tuple[list[mf.CrossSection], SectionRepairs, int]:
     order = np.argsort(chains.plane, kind="stable")
     bounds = np.searchsorted(chains.plane[order], np.arange(n_planes + 1))
+    pieces = np.split(chains.points, chains.starts[1:-1])
     sections: list[mf.CrossSection] = []
     joined = bridged = wide = repaired_planes = 0
     widest = 0.0
     for j in range(n_planes):
         ids = order[bounds[j] : bounds[j + 1]]
-        rings = [chains.chain(int(c)) for c in ids if chains.closed[c]]
-        open_chains = [chains.chain(int(c)) for c in ids if not chains.closed[c]]
+        rings = [pieces[c] for c in ids[chains.closed[ids]]]
+        open_chains = [pieces[c] for c in ids[~chains.closed[ids]]]
         if open_chains:
             closure = close_chains(open_chains, tol.join_mm, settings.gap_close_mm)
             rings.extend(closure.rings)
