@@ -10,11 +10,11 @@ import pytest
 import trimesh
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from pentaslice_contracts import MeshError, SliceSettings
 
 from pentaslice.geometry.types import Mesh
 from pentaslice.stages.slicing import slice_layers
 from pentaslice.stages.slicing.heights import uniform_tops
+from pentaslice_contracts import MeshError, SliceSettings
 
 MODELS = Path(__file__).resolve().parents[2].parent / "shared" / "models"
 

@@ -80,7 +80,10 @@ class PathSettings(_Group):
     infill_density_ratio: float = Field(0.2, ge=0.0, le=1.0, description="Sparse infill density, 0..1.")
     infill_angle_deg: float = Field(45.0, ge=-180.0, le=180.0, description="Direction of sparse infill lines.")
     infill_wall_overlap_ratio: float = Field(
-        0.1, ge=-1.0, le=1.0, description="Overlap of infill and skin into the innermost wall, as a part of a line width."
+        0.1,
+        ge=-1.0,
+        le=1.0,
+        description="Overlap of infill and skin into the innermost wall, as a part of a line width.",
     )
     retract_min_travel_mm: float = Field(2.0, ge=0.0, le=100.0, description="Retract on travel longer than this.")
     retract_on_wall_crossing: bool = Field(True, description="Retract on any travel that crosses a wall.")

@@ -13,7 +13,7 @@ IntArray = NDArray[np.int64]
 
 
 def _frozen(array: NDArray[np.generic], dtype: type, columns: int) -> NDArray[np.generic]:
-    out = np.ascontiguousarray(array, dtype=dtype)
+    out: NDArray[np.generic] = np.ascontiguousarray(array, dtype=dtype)
     if out.ndim != 2 or out.shape[1] != columns:
         raise ValueError(f"expected an (n, {columns}) array, got shape {out.shape}")
     out.flags.writeable = False

@@ -6,7 +6,6 @@ from collections.abc import Callable
 
 import manifold3d as mf
 import numpy as np
-from pentaslice_contracts import MeshError, SliceSettings
 
 from pentaslice.geometry.polygons import from_cross_section, rings_to_cross_section
 from pentaslice.geometry.tolerance import DEFAULT_TOLERANCE, Tolerance
@@ -15,6 +14,7 @@ from pentaslice.layers import Layer, LayerStack, SectionRepairs
 from pentaslice.stages.slicing.heights import layer_tops
 from pentaslice.stages.slicing.repair import close_chains
 from pentaslice.stages.slicing.sections import Chains, clear_planes, link_sections
+from pentaslice_contracts import MeshError, SliceSettings
 
 __all__ = ["slice_layers"]
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from pentaslice_contracts import SliceSettings
 
 from pentaslice.geometry.types import FloatArray, Mesh
+from pentaslice_contracts import SliceSettings
 
 # Faces this close to horizontal are flat tops and bottoms: they make no staircase, so they must
 # not force thin layers (PrusaSlicer's adaptive slicing ignores them the same way).
@@ -43,7 +43,8 @@ def _slope_limits(mesh: Mesh, settings: SliceSettings, bin_mm: float, bins: int)
     nz = np.zeros(len(tri))
     nz[ok] = np.abs(normals[ok, 2]) / lengths[ok]
     sloped = (nz > _EPS) & (nz < _FLAT_NZ)
-    allowed = np.minimum(settings.adaptive_cusp_height_mm / np.maximum(nz[sloped], _EPS), settings.adaptive_max_height_mm)
+    cusp_limit = settings.adaptive_cusp_height_mm / np.maximum(nz[sloped], _EPS)
+    allowed = np.minimum(cusp_limit, settings.adaptive_max_height_mm)
     zmin = tri[sloped, :, 2].min(axis=1)
     zmax = tri[sloped, :, 2].max(axis=1)
     first = np.clip((zmin / bin_mm).astype(np.int64), 0, bins - 1)
@@ -67,7 +68,7 @@ def _adaptive_tops(mesh: Mesh, settings: SliceSettings, height: float) -> FloatA
     while z < height - _EPS:
         h = max_h
         for _ in range(3):  # the span depends on h: shrink until the bound over [z, z + h] holds
-            lo, hi = int(z / bin_mm), min(bins, int(math.ceil((z + h) / bin_mm)) + 1)
+            lo, hi = int(z / bin_mm), min(bins, math.ceil((z + h) / bin_mm) + 1)
             h = float(np.clip(limits[lo:hi].min(), min_h, max_h))
         remaining = height - z
         if remaining < h + min_h / 2:  # finish on the model's top instead of leaving a sliver

@@ -1,0 +1,241 @@
+"""The ``pentaslice`` command. Bad input prints one line to stderr and exits 2."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, NoReturn
+
+from pentaslice import __version__
+from pentaslice_contracts import (
+    PentasliceError,
+    PrinterProfile,
+    Settings,
+    SettingsError,
+    apply_overrides,
+    builtin_profiles,
+    load_profile,
+    preset,
+    preset_names,
+    settings_schema,
+)
+from pentaslice_contracts.errors import InputError
+from pentaslice_contracts.settings import GROUPS, flatten_settings
+
+EXIT_INPUT = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        # One line, like every other input error, instead of argparse's usage block.
+        self.exit(EXIT_INPUT, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def _settings_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("inputs", nargs="+", metavar="INPUT", help="model files (STL, OBJ, PLY, 3MF)")
+    p.add_argument("-o", "--output", required=True, help="output file")
+    p.add_argument("--printer", default="generic-3axis", help="built-in printer profile name or a profile .json file")
+    p.add_argument("--preset", choices=None, help=f"built-in settings preset ({', '.join(preset_names())})")
+    p.add_argument("--settings", metavar="FILE.json", help="settings file: {group: {option: value}}")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one setting")
+    p.add_argument("--scale", type=float, help="uniform scale (same as --set load.scale_ratio=S)")
+    p.add_argument("--units", choices=["mm", "in", "m"], help="unit the input files are written in")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="pentaslice", description="Pentaslice: slice meshes into G-code for FFF printers.")
+    parser.add_argument("--version", action="version", version=f"pentaslice {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    s = sub.add_parser("slice", help="slice models to G-code")
+    _settings_args(s)
+    s.add_argument("--report", metavar="REPORT.json", help="write a JSON report (layers, time, filament, warnings)")
+    lay = sub.add_parser("layers", help="export layer contours as SVG, CLI (Common Layer Interface) or PNG zip")
+    _settings_args(lay)
+    lay.add_argument("--format", required=True, choices=["svg", "cli", "png"], help="export format")
+    lay.add_argument("--pixel-mm", type=float, default=0.05, help="PNG pixel size in mm")
+    lay.add_argument("--hatch-mm", type=float, default=0.1, help="CLI hatch spacing in mm")
+    pr = sub.add_parser("profiles", help="list built-in printer profiles")
+    pr.add_argument("--json", action="store_true", help="print the profiles as JSON")
+    st = sub.add_parser("settings", help="list every setting, or print the JSON schema")
+    st.add_argument("--schema", action="store_true", help="print the settings JSON schema")
+    return parser
+
+
+def _read_json(path: str) -> dict[str, Any]:
+    try:
+        data = json.loads(Path(path).read_text())
+    except OSError as exc:
+        raise SettingsError(f"cannot read settings file {path}: {exc.strerror}") from None
+    except json.JSONDecodeError as exc:
+        raise SettingsError(f"settings file {path} is not valid JSON: {exc.msg} at line {exc.lineno}") from None
+    if not isinstance(data, dict):
+        raise SettingsError(f"settings file {path} must hold a JSON object")
+    return data
+
+
+def resolve_settings(args: argparse.Namespace) -> Settings:
+    """Defaults, then the preset, then the settings file, then --scale/--units, then --set."""
+    settings = Settings()
+    if args.preset:
+        settings = apply_overrides(settings, preset(args.preset))
+    if args.settings:
+        settings = apply_overrides(settings, flatten_settings(_read_json(args.settings)))
+    overrides: dict[str, Any] = {}
+    if args.scale is not None:
+        overrides["load.scale_ratio"] = args.scale
+    if args.units:
+        overrides["load.units"] = args.units
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise SettingsError(f"--set expects KEY=VALUE, got '{item}'")
+        overrides[key.strip()] = value
+    return apply_overrides(settings, overrides)
+
+
+def _read_sources(paths: Sequence[str]) -> list[Any]:
+    from pentaslice.stages.load import ModelSource
+
+    sources = []
+    for name in paths:
+        try:
+            sources.append(ModelSource(Path(name).name, Path(name).read_bytes()))
+        except FileNotFoundError:
+            raise InputError(f"{name}: no such file") from None
+        except IsADirectoryError:
+            raise InputError(f"{name}: is a directory, not a model file") from None
+        except OSError as exc:
+            raise InputError(f"{name}: cannot read: {exc.strerror}") from None
+    return sources
+
+
+def write_atomic(path: str, data: bytes) -> None:
+    """Write next to the target then rename, so a failure never leaves a half-written file."""
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".part")
+    try:
+        with os.fdopen(fd, "wb") as out:
+            out.write(data)
+        os.replace(tmp, target)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+class _ProgressBar:
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled
+
+    def __call__(self, stage: str, fraction: float) -> None:
+        if not self.enabled:
+            return
+        filled = int(fraction * 30)
+        sys.stderr.write(f"\r{stage:>6} [{'#' * filled}{'.' * (30 - filled)}] {fraction:4.0%}")
+        if fraction >= 1.0:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def _progress(args: argparse.Namespace) -> Callable[[str, float], None] | None:
+    return _ProgressBar(True) if not args.quiet and sys.stderr.isatty() else None
+
+
+def _profile(args: argparse.Namespace) -> PrinterProfile:
+    return load_profile(args.printer)
+
+
+def cmd_slice(args: argparse.Namespace) -> int:
+    from pentaslice.pipeline import slice_model
+
+    settings = resolve_settings(args)
+    result = slice_model(_read_sources(args.inputs), settings, _profile(args), _progress(args))
+    write_atomic(args.output, result.gcode.text.encode())
+    if args.report:
+        write_atomic(args.report, (json.dumps(result.report, indent=2) + "\n").encode())
+    if not args.quiet:
+        for warning in result.report["warnings"]:
+            sys.stderr.write(f"warning: {warning}\n")
+        r = result.report
+        sys.stderr.write(
+            f"{args.output}: {r['layers']} layers, {r['print_time_s'] / 3600:.2f} h, {r['filament_mm'] / 1000:.2f} m"
+            f" ({r['filament_g']:.1f} g) of filament\n"
+        )
+    return 0
+
+
+def cmd_layers(args: argparse.Namespace) -> int:
+    from pentaslice.exports import layers_to_cli, layers_to_png_zip, layers_to_svg
+    from pentaslice.pipeline import slice_to_layers
+
+    settings = resolve_settings(args)
+    profile = _profile(args)
+    stack = slice_to_layers(_read_sources(args.inputs), settings, profile, _progress(args)).stack
+    bed = (profile.bed_x_mm, profile.bed_y_mm)
+    if args.format == "svg":
+        data = layers_to_svg(stack, bed)
+    elif args.format == "cli":
+        if args.hatch_mm <= 0:
+            raise SettingsError(f"--hatch-mm must be > 0, got {args.hatch_mm}")
+        data = layers_to_cli(stack, hatch_spacing_mm=args.hatch_mm)
+    else:
+        if not 0.001 <= args.pixel_mm <= 10:
+            raise SettingsError(f"--pixel-mm must be between 0.001 and 10, got {args.pixel_mm}")
+        data = layers_to_png_zip(stack, pixel_mm=args.pixel_mm, bed_mm=bed)
+    write_atomic(args.output, data)
+    if not args.quiet:
+        sys.stderr.write(f"{args.output}: {len(stack.layers)} layers ({args.format})\n")
+    return 0
+
+
+def cmd_profiles(args: argparse.Namespace) -> int:
+    profiles = builtin_profiles()
+    if args.json:
+        print(json.dumps({name: p.model_dump() for name, p in profiles.items()}, indent=2))
+        return 0
+    for name, p in profiles.items():
+        print(f"{name:18} {p.bed_x_mm:g} x {p.bed_y_mm:g} x {p.height_mm:g} mm  {p.dialect:15} {p.description}")
+    return 0
+
+
+def cmd_settings(args: argparse.Namespace) -> int:
+    if args.schema:
+        print(json.dumps(settings_schema(), indent=2))
+        return 0
+    for group, model in GROUPS.items():
+        for name, field in model.model_fields.items():
+            print(f"{group}.{name:32} default {field.default!r:14} {field.description or ''}")
+    return 0
+
+
+COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
+    "slice": cmd_slice,
+    "layers": cmd_layers,
+    "profiles": cmd_profiles,
+    "settings": cmd_settings,
+}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except PentasliceError as exc:
+        sys.stderr.write(f"pentaslice: error: {exc.reason}\n")
+        return EXIT_INPUT
+    except MemoryError:
+        sys.stderr.write("pentaslice: error: out of memory: the model is too large for this machine\n")
+        return 1
+    except KeyboardInterrupt:
+        sys.stderr.write("pentaslice: interrupted\n")
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
