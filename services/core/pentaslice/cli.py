@@ -8,6 +8,7 @@ import os
 import sys
 import tempfile
 from collections.abc import Callable, Sequence
+from datetime import date
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -183,7 +184,7 @@ def cmd_layers(args: argparse.Namespace) -> int:
     elif args.format == "cli":
         if args.hatch_mm <= 0:
             raise SettingsError(f"--hatch-mm must be > 0, got {args.hatch_mm}")
-        data = layers_to_cli(stack, hatch_spacing_mm=args.hatch_mm)
+        data = layers_to_cli(stack, hatch_spacing_mm=args.hatch_mm, label=Path(args.inputs[0]).stem, date=date.today())
     else:
         if not 0.001 <= args.pixel_mm <= 10:
             raise SettingsError(f"--pixel-mm must be between 0.001 and 10, got {args.pixel_mm}")
