@@ -8,12 +8,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 import shapely
-from pentaslice_contracts import Settings, apply_overrides, load_profile, preset
+import trimesh
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from pentaslice.gcode_reader import read_gcode
 from pentaslice.geometry.types import Area
-from pentaslice.pipeline import SliceResult, slice_model
+from pentaslice.pipeline import SliceResult, slice_model, slice_to_layers
 from pentaslice.stages.load import ModelSource
+from pentaslice_contracts import Settings, apply_overrides, load_profile, preset
 
 MODELS = Path(__file__).resolve().parents[2].parent / "shared" / "models"
 ALL_MODELS = sorted(p.stem for p in MODELS.glob("*.stl")) if MODELS.is_dir() else []
@@ -67,3 +70,22 @@ def test_shared_model_gives_sound_gcode(name: str) -> None:
 def test_filament_within_ten_percent_of_prusaslicer(name: str) -> None:
     result = slice_shared(name)
     assert result.report["filament_mm"] == pytest.approx(PRUSA_FILAMENT_MM[name], rel=0.10)
+
+
+@pytest.mark.slow
+@settings(max_examples=6, deadline=None)
+@given(angle=st.floats(0, 2 * math.pi), shift=st.tuples(*[st.floats(-500, 500)] * 3))
+def test_rotated_and_moved_copy_gives_the_same_layer_areas(angle: float, shift: tuple[float, float, float]) -> None:
+    path = MODELS / "fandisk.stl"
+    if not path.exists():
+        pytest.skip(f"{path} not found")
+    profile = load_profile("generic-3axis")
+    base = slice_to_layers([ModelSource(path.name, path.read_bytes())], BENCH, profile).stack
+    moved = trimesh.load(path, process=False)
+    moved.apply_transform(trimesh.transformations.rotation_matrix(angle, [0, 0, 1]))
+    moved.apply_translation(shift)
+    data = moved.export(file_type="stl")
+    other = slice_to_layers([ModelSource("moved.stl", data)], BENCH, profile).stack
+    assert len(other.layers) == len(base.layers)
+    for a, b in zip(base.layers, other.layers, strict=True):
+        assert b.area.area == pytest.approx(a.area.area, rel=0.005), f"layer {a.index}"
