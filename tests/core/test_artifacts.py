@@ -76,3 +76,11 @@ def test_damaged_or_wrong_artifacts_are_refused() -> None:
 def test_unknown_mode_is_a_settings_error() -> None:
     with pytest.raises(SettingsError, match="available modes: planar"):
         stages_for("five-axis")
+
+
+def test_contracts_know_the_pipeline_stage_order() -> None:
+    from pentaslice_contracts.jobs import STAGES_BY_MODE
+
+    from pentaslice.pipeline import MODES
+
+    assert {mode: tuple(s.name for s in stages) for mode, stages in MODES.items()} == STAGES_BY_MODE

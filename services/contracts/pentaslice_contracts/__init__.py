@@ -10,6 +10,8 @@ from pentaslice_contracts.errors import (
     PentasliceError,
     SettingsError,
 )
+from pentaslice_contracts.formats import sniff_format
+from pentaslice_contracts.jobs import JobEvent, JobRecord, JobStatus, task_name
 from pentaslice_contracts.profiles import PrinterProfile, builtin_profiles, load_profile
 from pentaslice_contracts.settings import (
     GcodeSettings,
@@ -26,6 +28,9 @@ from pentaslice_contracts.settings import (
 __all__ = [
     "GcodeSettings",
     "InputError",
+    "JobEvent",
+    "JobRecord",
+    "JobStatus",
     "LoadSettings",
     "MeshError",
     "PathSettings",
@@ -40,4 +45,6 @@ __all__ = [
     "preset",
     "preset_names",
     "settings_schema",
+    "sniff_format",
+    "task_name",
 ]
