@@ -75,6 +75,13 @@ class PathSettings(_Group):
     gap_fill: bool = Field(True, description="Fill regions too thin for a wall with single lines.")
     top_layers: int = Field(4, ge=0, le=100, description="Solid layers under a top surface.")
     bottom_layers: int = Field(4, ge=0, le=100, description="Solid layers over a bottom surface.")
+    skin_anchor_mm: float = Field(
+        2.0,
+        ge=0.0,
+        le=20.0,
+        description="How far top and bottom skins reach into the sparse infill beside them, to anchor their"
+        " edges and thicken shells on slopes (PrusaSlicer: 3 mm, Cura: about a wall thickness).",
+    )
     skin_angle_deg: float = Field(45.0, ge=-180.0, le=180.0, description="Direction of solid skin lines.")
     infill_pattern: InfillPattern = Field("rectilinear", description="Sparse infill pattern.")
     infill_density_ratio: float = Field(0.2, ge=0.0, le=1.0, description="Sparse infill density, 0..1.")
