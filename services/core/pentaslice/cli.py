@@ -9,6 +9,7 @@ import sys
 import tempfile
 from collections.abc import Callable, Sequence
 from datetime import date
+from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -65,7 +66,18 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--json", action="store_true", help="print the profiles as JSON")
     st = sub.add_parser("settings", help="list every setting, or print the JSON schema")
     st.add_argument("--schema", action="store_true", help="print the settings JSON schema")
+    _add_plugin_commands(sub)
     return parser
+
+
+def _add_plugin_commands(sub: Any) -> None:
+    """Subcommands of installed Pentaslice parts (``pentaslice up`` comes with the worker).
+
+    The core cannot import the service packages (they depend on it), so they register their
+    commands through the ``pentaslice.commands`` entry-point group; each sets ``handler``.
+    """
+    for entry in entry_points(group="pentaslice.commands"):
+        entry.load()(sub)
 
 
 def _read_json(path: str) -> dict[str, Any]:
@@ -226,7 +238,8 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        return COMMANDS[args.command](args)
+        handler = getattr(args, "handler", None) or COMMANDS[args.command]
+        return int(handler(args))
     except PentasliceError as exc:
         sys.stderr.write(f"pentaslice: error: {exc.reason}\n")
         return EXIT_INPUT
