@@ -7,11 +7,11 @@ import io
 import numpy as np
 import pytest
 import trimesh
-from pentaslice_contracts import InputError, Settings, SettingsError, load_profile
 
 from pentaslice import artifacts
 from pentaslice.pipeline import Job, report_from_artifacts, run_stage, slice_model, stages_for
 from pentaslice.stages.load import ModelSource
+from pentaslice_contracts import InputError, Settings, SettingsError, load_profile
 
 
 def tube_with_box() -> bytes:
@@ -79,8 +79,7 @@ def test_unknown_mode_is_a_settings_error() -> None:
 
 
 def test_contracts_know_the_pipeline_stage_order() -> None:
-    from pentaslice_contracts.jobs import STAGES_BY_MODE
-
     from pentaslice.pipeline import MODES
+    from pentaslice_contracts.jobs import STAGES_BY_MODE
 
     assert {mode: tuple(s.name for s in stages) for mode, stages in MODES.items()} == STAGES_BY_MODE

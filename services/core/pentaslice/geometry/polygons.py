@@ -25,7 +25,10 @@ def to_cross_section(area: Area) -> mf.CrossSection:
     return mf.CrossSection(rings, mf.FillRule.Positive)
 
 
-def rings_to_cross_section(rings: Sequence[FloatArray], fill: Literal["nonzero", "positive", "evenodd"]) -> mf.CrossSection:
+FillRule = Literal["nonzero", "positive", "evenodd"]
+
+
+def rings_to_cross_section(rings: Sequence[FloatArray], fill: FillRule) -> mf.CrossSection:
     """Resolve arbitrary (possibly overlapping, self-intersecting) rings into a clean region."""
     rule = {"nonzero": mf.FillRule.NonZero, "positive": mf.FillRule.Positive, "evenodd": mf.FillRule.EvenOdd}[fill]
     kept = [np.asarray(r, dtype=np.float64) for r in rings if len(r) >= 3]
