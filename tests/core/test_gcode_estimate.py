@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -9,7 +10,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pentaslice.stages.gcode.estimate import Motion, _plan, format_duration, move_times_s
+from pentaslice.stages.gcode.estimate import (
+    Motion,
+    MotionPlanner,
+    _junction_caps,
+    _moves,
+    _plan,
+    format_duration,
+    move_times_s,
+)
 from pentaslice_contracts.profiles import MachineLimits
 
 LIMITS = MachineLimits()  # 1000 mm/s^2 XY, 200 Z, 5000 E; 500/12/120 mm/s; JD 0.013 mm
@@ -129,6 +138,49 @@ def test_prefix_minimum_planner_matches_the_loop_planner(n: int, seed: int) -> N
     caps = np.concatenate([[0.0], corner])
     expected = _plan_by_loops(length, speed, accel, caps)
     assert np.allclose(_plan(length, speed, accel, caps), expected, rtol=1e-9, atol=1e-12)
+
+
+def _random_motion(rng: np.random.Generator, n: int) -> Motion:
+    """Lines of lengths from microns to centimetres, with repeats, reversals, Z moves and filament-only moves."""
+    steps = rng.uniform(-1.0, 1.0, (n, 3)) * 10.0 ** rng.uniform(-3.0, 1.5, (n, 1)) * [1.0, 1.0, 0.1]
+    steps[rng.random(n) < 0.15] = 0.0
+    reverse = rng.random(n) < 0.1
+    steps[1:][reverse[1:]] = -steps[:-1][reverse[1:]]
+    points = np.concatenate([[[100.0, 100.0, 1.0]], 100.0 + np.cumsum(steps, axis=0)])
+    e = np.where(rng.random(n) < 0.2, rng.uniform(-1.0, 1.0, n), 0.0)
+    return Motion(
+        start=points[:-1], end=points[1:], e=e, feed_mm_s=rng.choice([5.0, 40.0, 150.0, 300.0], n),
+        arc=np.zeros(n, dtype=np.int64), centre=np.full((n, 2), np.nan), layer=np.arange(n) // 7,
+    )
+
+
+def _block(motion: Motion, part: slice) -> Motion:
+    return Motion(
+        motion.start[part], motion.end[part], motion.e[part], motion.feed_mm_s[part], motion.arc[part],
+        motion.centre[part], motion.layer[part],
+    )
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    st.integers(min_value=1, max_value=80),
+    st.integers(min_value=0, max_value=2**31),
+    st.lists(st.integers(min_value=0, max_value=25), min_size=1, max_size=10),
+)
+def test_planning_block_by_block_matches_planning_at_once(n: int, seed: int, sizes: list[int]) -> None:
+    motion = _random_motion(np.random.default_rng(seed), n)
+    moves = _moves(motion, LIMITS)
+    caps = _junction_caps(moves.unit_in, moves.unit_out, moves.dist, moves.speed, moves.accel, 0.013)
+    at_once = np.zeros(n)
+    at_once[moves.at] = _plan(moves.dist, moves.speed, moves.accel, caps)
+    planner = MotionPlanner(LIMITS)
+    cuts = [*np.minimum(np.cumsum([0, *sizes]), n).tolist(), n]
+    pieces = [planner.push(_block(motion, slice(a, b))) for a, b in itertools.pairwise(cuts)]
+    pieces.append(planner.finish())
+    times = np.concatenate([t for t, _ in pieces])
+    assert np.array_equal(np.concatenate([layers for _, layers in pieces]), motion.layer)
+    # Both round differently: the squared speeds are differences of running sums, restarted per block.
+    assert np.allclose(times, at_once, rtol=1e-5, atol=1e-9)
 
 
 @pytest.mark.parametrize(

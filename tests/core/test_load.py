@@ -14,13 +14,15 @@ import trimesh
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 from pentaslice.geometry.types import Mesh
 from pentaslice.stages.load import LoadedModel, MeshRepairs, ModelSource, load_model
 from pentaslice.stages.load.arrays import group_rows
 from pentaslice.stages.load.readers import read_mesh
 from pentaslice.stages.load.repair import _index_exact
-from pentaslice.stages.load.winding import edge_topology, orient_bodies
+from pentaslice.stages.load.winding import EdgeTopology, _relative_orientation, edge_topology, orient_bodies
 from pentaslice_contracts.errors import InputError, MeshError
 from pentaslice_contracts.profiles import PrinterProfile
 from pentaslice_contracts.settings import LoadSettings
@@ -331,6 +333,33 @@ def test_any_set_of_flipped_faces_is_wound_back_outwards(flips: list[bool]) -> N
     normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
     outwards = corners.mean(axis=1) - mesh.vertices.mean(axis=0)
     assert np.all(np.einsum("ij,ij->i", normals, outwards) > 0)
+
+
+def _orientation_by_doubled_face_graph(pairs: NDArray[np.int32], same: NDArray[np.bool_], count: int) -> Any:
+    """The reference: every face twice (as stored, flipped) in one graph, as the winding module explains."""
+    first, second = pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)
+    rows = np.concatenate([first, first + count])
+    cols = np.concatenate([second + count * same, second + count * ~same])
+    graph = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(2 * count, 2 * count))
+    _, labels = connected_components(graph, directed=False)
+    as_stored, flipped = labels[:count], labels[count:]
+    used = np.zeros(2 * count, dtype=bool)
+    used[np.minimum(as_stored, flipped)] = True
+    body = (np.cumsum(used) - 1)[np.minimum(as_stored, flipped)]
+    return body, as_stored < flipped, int(np.count_nonzero(np.bincount(body, weights=as_stored == flipped)))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 30), st.lists(st.tuples(st.integers(0, 29), st.integers(0, 29), st.booleans()), max_size=60))
+def test_patch_graph_orientation_matches_the_doubled_face_graph(count: int, edges: list[tuple[int, int, bool]]) -> None:
+    kept = [(f, g, s) for f, g, s in edges if f < count and g < count and f != g]
+    pairs = np.array([(f, g) for f, g, _ in kept], dtype=np.int32).reshape(-1, 2)
+    same = np.array([s for _, _, s in kept], dtype=bool)
+    topology = EdgeTopology(0, 0, pairs, same, np.zeros((count, 3), np.int32))
+    body, in_lower, non_orientable = _relative_orientation(topology, count)
+    expected_body, expected_lower, expected_non_orientable = _orientation_by_doubled_face_graph(pairs, same, count)
+    assert np.array_equal(body, expected_body) and np.array_equal(in_lower, expected_lower)
+    assert non_orientable == expected_non_orientable
 
 
 @settings(max_examples=40, deadline=None)

@@ -7,7 +7,7 @@ import json
 import os
 import sys
 import tempfile
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from datetime import date
 from importlib.metadata import entry_points
 from pathlib import Path
@@ -112,20 +112,30 @@ def resolve_settings(args: argparse.Namespace) -> Settings:
     return apply_overrides(settings, overrides)
 
 
-def _read_sources(paths: Sequence[str]) -> list[Any]:
+def _read_sources(paths: Sequence[str]) -> Iterator[Any]:
+    """ModelSource of each file, read only when the loader asks for it and then left to it.
+
+    Missing files and directories are refused before any model is loaded.
+    """
     from pentaslice.stages.load import ModelSource
 
-    sources = []
     for name in paths:
+        if not Path(name).exists():
+            raise InputError(f"{name}: no such file")
+        if Path(name).is_dir():
+            raise InputError(f"{name}: is a directory, not a model file")
+
+    def read(name: str) -> Any:
         try:
-            sources.append(ModelSource(Path(name).name, Path(name).read_bytes()))
+            return ModelSource(Path(name).name, Path(name).read_bytes())
         except FileNotFoundError:
             raise InputError(f"{name}: no such file") from None
         except IsADirectoryError:
             raise InputError(f"{name}: is a directory, not a model file") from None
         except OSError as exc:
             raise InputError(f"{name}: cannot read: {exc.strerror}") from None
-    return sources
+
+    return (read(name) for name in paths)
 
 
 def write_atomic(path: str, data: bytes) -> None:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -112,13 +112,17 @@ def _run_in_process(
 
 
 def slice_to_layers(
-    sources: Sequence[ModelSource],
+    sources: Iterable[ModelSource],
     settings: Settings,
     profile: PrinterProfile,
     progress: StageProgress | None = None,
     tol: Tolerance = DEFAULT_TOLERANCE,
 ) -> LayersResult:
-    """Load and slice: the contours of every layer (for layer exports)."""
+    """Load and slice: the contours of every layer (for layer exports).
+
+    ``sources`` may be an iterator that reads each file when asked (as the CLI passes): nothing here
+    keeps a reference to it past loading, so the file bytes go as soon as the model is loaded.
+    """
     values: dict[str, Any] = {"sources": sources}
     stages = [s for s in PLANAR_STAGES if s.name in ("ingest", "slice")]
     seconds = _run_in_process(stages, Job(settings, profile, tol), values, progress)
@@ -126,13 +130,13 @@ def slice_to_layers(
 
 
 def slice_model(
-    sources: Sequence[ModelSource],
+    sources: Iterable[ModelSource],
     settings: Settings,
     profile: PrinterProfile,
     progress: StageProgress | None = None,
     tol: Tolerance = DEFAULT_TOLERANCE,
 ) -> SliceResult:
-    """The whole planar pipeline in this process, from model files to G-code and a report."""
+    """The whole planar pipeline in this process, from model files to G-code and a report (``sources`` as above)."""
     values: dict[str, Any] = {"sources": sources}
     seconds = _run_in_process(PLANAR_STAGES, Job(settings, profile, tol), values, progress)
     report = build_report(values["model"], values["layers"], values["toolpaths"], values["gcode"], seconds)

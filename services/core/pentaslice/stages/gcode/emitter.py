@@ -4,6 +4,8 @@ The emitter is a builder local to one ``write_gcode`` call. Per layer, the extru
 as arrays (``layer_paths``); a short pass over the plan's moves then decides travels, retractions,
 role comments and feedrates, keeping the nozzle position and extruder state; finally the layer's text
 is made by one ``%`` format over one template and all the layer's numbers, never a call per word.
+The layers' motion rows are planned a block at a time as they come, so the estimate's arrays never
+span the whole program.
 """
 
 from __future__ import annotations
@@ -13,9 +15,9 @@ import math
 import numpy as np
 
 from pentaslice.dialects import Dialect
-from pentaslice.geometry.types import FloatArray
+from pentaslice.geometry.types import FloatArray, IntArray
 from pentaslice.kinematics import Kinematics
-from pentaslice.stages.gcode.estimate import Motion
+from pentaslice.stages.gcode.estimate import Motion, MotionPlanner
 from pentaslice.stages.gcode.extrusion import slowed_speeds
 from pentaslice.stages.gcode.layerpaths import LayerPaths, layer_paths
 from pentaslice.toolpaths import LayerPlan, Role, Travel
@@ -25,6 +27,8 @@ from pentaslice_contracts.settings import GcodeSettings
 SAME_POINT_MM = 1e-6
 """A path that starts this close to the nozzle needs no travel to reach it."""
 _ROW = 8  # motion row: end x, y, z, e, feed mm/s, arc turn, centre x, centre y
+_PLAN_ROWS = 1 << 15
+"""Motion rows planned together: enough to make numpy's per-call cost vanish, few enough to stay small."""
 
 
 def _escape(line: str) -> str:
@@ -35,7 +39,8 @@ class Emitter:
     """Writes layers one after another; ``chunks`` is the text so far."""
 
     def __init__(
-        self, settings: GcodeSettings, profile: PrinterProfile, dialect: Dialect, kinematics: Kinematics
+        self, settings: GcodeSettings, profile: PrinterProfile, dialect: Dialect, kinematics: Kinematics,
+        layer_count: int,
     ) -> None:
         self.settings = settings
         self.profile = profile
@@ -43,8 +48,14 @@ class Emitter:
         self.kinematics = kinematics
         self.arcs = settings.arc_fitting and dialect.supports_arcs
         self.chunks: list[str] = []
+        # Motion rows not planned yet, by layer, and the planned time so far (total and per layer).
         self.tables: list[FloatArray] = []
         self.table_layers: list[int] = []
+        self.table_rows = 0
+        self.last_end: FloatArray | None = None
+        self.planner = MotionPlanner(profile.limits)
+        self.print_time_s = 0.0
+        self.layer_times_s = np.zeros(layer_count)
         self.pos: tuple[float, float, float] | None = None
         self.e_abs = 0.0
         self.feed = -1
@@ -206,6 +217,9 @@ class Emitter:
         self.chunks.append("".join(self.parts) % tuple(self._values(lp, e_start).tolist()))
         self.tables.append(self._table(lp, path_at, feeds))
         self.table_layers.append(index)
+        self.table_rows += self.seq
+        if self.table_rows >= _PLAN_ROWS:
+            self._plan_tables()
         self.extruded_mm += float(lp.e_mm.sum())
         self.arcs_written += int(np.count_nonzero(lp.turn))
 
@@ -259,17 +273,33 @@ class Emitter:
             lines.append(d.fan(0.0))
         return lines
 
-    def motion(self) -> Motion:
-        """Every move written so far, for the planner."""
-        table = np.concatenate(self.tables) if self.tables else np.zeros((0, _ROW))
-        counts = [len(t) for t in self.tables]
-        end = table[:, :3]
-        return Motion(
-            start=np.concatenate([end[:1], end[:-1]]),
-            end=end,
-            e=table[:, 3],
-            feed_mm_s=table[:, 4],
-            arc=table[:, 5].astype(np.int64),
-            centre=table[:, 6:8],
-            layer=np.repeat(np.asarray(self.table_layers, dtype=np.int64), counts),
-        )
+    def planned_times_s(self) -> tuple[float, FloatArray]:
+        """Planned print time of all moves written (s) and per layer ((layer_count,) s); call once, at the end."""
+        self._plan_tables()
+        self._tally(*self.planner.finish())
+        return self.print_time_s, self.layer_times_s
+
+    def _plan_tables(self) -> None:
+        if self.table_rows:
+            table = np.concatenate(self.tables)
+            counts = [len(t) for t in self.tables]
+            end = table[:, :3]
+            # The very first move starts where it ends: the estimate starts timing there.
+            before = end[:1] if self.last_end is None else self.last_end[None]
+            motion = Motion(
+                start=np.concatenate([before, end[:-1]]),
+                end=end,
+                e=table[:, 3],
+                feed_mm_s=table[:, 4],
+                arc=table[:, 5].astype(np.int64),
+                centre=table[:, 6:8],
+                layer=np.repeat(np.asarray(self.table_layers, dtype=np.int64), counts),
+            )
+            self.last_end = end[-1].copy()
+            self._tally(*self.planner.push(motion))
+        self.tables, self.table_layers, self.table_rows = [], [], 0
+
+    def _tally(self, times_s: FloatArray, layers: IntArray) -> None:
+        self.print_time_s += float(times_s.sum())
+        inside = (layers >= 0) & (layers < len(self.layer_times_s))
+        self.layer_times_s += np.bincount(layers[inside], weights=times_s[inside], minlength=len(self.layer_times_s))

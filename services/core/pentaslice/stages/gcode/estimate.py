@@ -118,13 +118,17 @@ def _junction_caps(
 
 
 def _plan(length: FloatArray, speed: FloatArray, accel: FloatArray, caps: FloatArray) -> FloatArray:
-    """Seconds per move from the entry caps, after the forward and backward passes."""
+    """Seconds per move from the entry caps, after the forward and backward passes; the last move ends at rest."""
     reach = 2.0 * accel * length
     cap = np.concatenate([caps, [0.0]])
     s = np.concatenate([[0.0], np.cumsum(reach)])
     forward = s + np.minimum.accumulate(cap - s)
     w = np.minimum.accumulate((forward + s)[::-1])[::-1] - s
-    w = np.clip(w, 0.0, None)
+    return _durations(length, speed, accel, np.clip(w, 0.0, None))
+
+
+def _durations(length: FloatArray, speed: FloatArray, accel: FloatArray, w: FloatArray) -> FloatArray:
+    """Seconds per move ((k,)) from the squared speeds at its k + 1 ends (w, mm^2/s^2)."""
     v0, v1 = np.sqrt(w[:-1]), np.sqrt(w[1:])
     vc = np.maximum(speed, np.maximum(v0, v1))
     d_acc = (vc**2 - w[:-1]) / (2.0 * accel)
@@ -137,48 +141,146 @@ def _plan(length: FloatArray, speed: FloatArray, accel: FloatArray, caps: FloatA
     return times
 
 
-def move_times_s(motion: Motion, limits: MachineLimits) -> FloatArray:
-    """Planned duration of every move ((n,) float64 s); moves that go nowhere and extrude nothing take 0."""
+@dataclass(frozen=True)
+class _Moves:
+    """The moves of a block that go somewhere or extrude: where they are in the block, and how they can be taken.
+
+    at: (k,) int64 position in the block; dist: (k,) mm (filament length for filament-only moves); speed:
+    (k,) mm/s; accel: (k,) mm/s^2; unit_in, unit_out: (k, 4) entry and exit directions in XYZE.
+    """
+
+    at: IntArray
+    dist: FloatArray
+    speed: FloatArray
+    accel: FloatArray
+    unit_in: FloatArray
+    unit_out: FloatArray
+
+
+def _moves(motion: Motion, limits: MachineLimits) -> _Moves:
     delta = motion.end - motion.start
     length, tangent_in, tangent_out, radius = _arc_geometry(motion, delta)
     length = np.where(np.isfinite(length), length, 0.0)
-    moving = (length > 1e-9) | (np.abs(motion.e) > 1e-9)
-    times = np.zeros(len(length))
-    if not moving.any():
-        return times
-    idx = np.flatnonzero(moving)
+    idx = np.flatnonzero((length > 1e-9) | (np.abs(motion.e) > 1e-9))
     m = Motion(
         motion.start[idx], motion.end[idx], motion.e[idx], motion.feed_mm_s[idx], motion.arc[idx],
         motion.centre[idx], motion.layer[idx],
     )
     length, delta, radius = np.where(length[idx] > 1e-9, length[idx], 0.0), delta[idx], radius[idx]
     speed, accel = _nominal(m, delta, length, radius, limits)
+    del delta, radius
     e_only = length <= 0.0
     # Filament-only moves (retract, prime) point along a fourth axis: a right angle to every XYZ move.
-    pad = np.zeros((len(idx), 1))
-    unit_in = np.where(e_only[:, None], [0, 0, 0, 1.0], np.hstack([tangent_in[idx], pad]))
-    unit_out = np.where(e_only[:, None], [0, 0, 0, 1.0], np.hstack([tangent_out[idx], pad]))
+    unit_in = np.zeros((len(idx), 4))
+    unit_out = np.zeros((len(idx), 4))
+    unit_in[:, :3] = tangent_in[idx]
+    unit_out[:, :3] = tangent_out[idx]
+    unit_in[e_only] = unit_out[e_only] = 0.0
     unit_in[e_only, 3] = unit_out[e_only, 3] = np.sign(m.e[e_only])
     dist = np.where(e_only, np.abs(m.e), length)
-    caps = _junction_caps(unit_in, unit_out, dist, speed, accel, limits.junction_deviation_mm)
-    times[idx] = _plan(dist, speed, accel, caps)
-    return times
+    return _Moves(idx, dist, speed, accel, unit_in, unit_out)
+
+
+class MotionPlanner:
+    """Plans a program's moves block by block, in execution order, as if they had been planned all at once.
+
+    The forward pass only looks back, so it carries over. The backward pass looks ahead, but only as far as
+    it takes to brake from the entry speed to a stop: an entry speed that the pushed moves already limit
+    that much is final. The few moves after the last final entry wait for the next block, their first entry
+    capped at its final value (the largest feasible speed profile does not change under a cap it meets).
+    """
+
+    def __init__(self, limits: MachineLimits) -> None:
+        self.limits = limits
+        self._last_out: FloatArray | None = None  # (4,) exit direction of the last moving move pushed
+        self._last_speed = 0.0
+        self._pending = 0  # moves pushed and not yet returned
+        self._layers = np.zeros(0, np.int64)  # (pending,) layer of every pending move
+        # The pending moving moves: position among the pending moves, distance, speed, accel, entry cap.
+        self._at = np.zeros(0, np.int64)
+        self._dist = self._speed = self._accel = self._cap = np.zeros(0)
+
+    def push(self, motion: Motion) -> tuple[FloatArray, IntArray]:
+        """Durations (s) and layers of the moves that are now final: the oldest pending ones, in order."""
+        moves = _moves(motion, self.limits)
+        caps = self._entry_caps(moves)
+        at = np.concatenate([self._at, self._pending + moves.at])
+        dist = np.concatenate([self._dist, moves.dist])
+        speed = np.concatenate([self._speed, moves.speed])
+        accel = np.concatenate([self._accel, moves.accel])
+        cap = np.concatenate([self._cap, caps])
+        layers = np.concatenate([self._layers, motion.layer])
+        if len(dist) == 0:
+            return self._release(len(layers), layers, np.zeros(len(layers)), at, dist, speed, accel, cap)
+        s = np.concatenate([[0.0], np.cumsum(2.0 * accel * dist)])
+        forward = s + np.minimum.accumulate(np.append(cap, np.inf) - s)
+        reach = np.minimum.accumulate((forward + s)[::-1])[::-1]
+        # Entries [0, final) brake to a stop before the last pushed move ends: later moves cannot lower them.
+        final = int(np.searchsorted(reach[:-1], s[-1], side="right"))
+        w = np.clip(reach[:final] - s[:final], 0.0, None)
+        done = max(final - 1, 0)
+        count = int(at[done])
+        times = np.zeros(count)
+        times[at[:done]] = _durations(dist[:done], speed[:done], accel[:done], w)
+        if final:
+            cap[done] = w[done]
+        return self._release(count, layers, times, at[done:], dist[done:], speed[done:], accel[done:], cap[done:])
+
+    def finish(self) -> tuple[FloatArray, IntArray]:
+        """Durations and layers of every pending move, the last one ending at rest."""
+        times = np.zeros(self._pending)
+        if len(self._dist):
+            times[self._at] = _plan(self._dist, self._speed, self._accel, self._cap)
+        empty = np.zeros(0)
+        return self._release(self._pending, self._layers, times, np.zeros(0, np.int64), empty, empty, empty, empty)
+
+    def _entry_caps(self, moves: _Moves) -> FloatArray:
+        """(k,) squared entry-speed limits of the moving moves; the first one's comes from the last move pushed."""
+        if len(moves.dist) == 0:
+            return np.zeros(0)
+        jd_mm = self.limits.junction_deviation_mm
+        caps = _junction_caps(moves.unit_in, moves.unit_out, moves.dist, moves.speed, moves.accel, jd_mm)
+        if self._last_out is not None:
+            # The corner with the previous block: the same formula on the pair (last move pushed, first move).
+            pair_in = np.stack([moves.unit_in[0], moves.unit_in[0]])
+            pair_out = np.stack([self._last_out, moves.unit_out[0]])
+            pair_speed = np.array([self._last_speed, moves.speed[0]])
+            two = np.repeat(moves.dist[:1], 2), np.repeat(moves.accel[:1], 2)
+            caps[0] = _junction_caps(pair_in, pair_out, two[0], pair_speed, two[1], jd_mm)[1]
+        self._last_out, self._last_speed = moves.unit_out[-1].copy(), float(moves.speed[-1])
+        return caps
+
+    def _release(
+        self, count: int, layers: IntArray, times: FloatArray, at: IntArray, dist: FloatArray, speed: FloatArray,
+        accel: FloatArray, cap: FloatArray,
+    ) -> tuple[FloatArray, IntArray]:
+        """Return the first ``count`` pending moves and keep (copies of) the rest, not whole blocks."""
+        self._pending = len(layers) - count
+        self._layers = layers[count:].copy()
+        self._at = at - count
+        self._dist, self._speed, self._accel, self._cap = dist.copy(), speed.copy(), accel.copy(), cap.copy()
+        return times, layers[:count]
+
+
+def move_times_s(motion: Motion, limits: MachineLimits) -> FloatArray:
+    """Planned duration of every move ((n,) float64 s); moves that go nowhere and extrude nothing take 0."""
+    planner = MotionPlanner(limits)
+    times, _ = planner.push(motion)
+    rest, _ = planner.finish()
+    return np.concatenate([times, rest])
 
 
 def summarize(
-    times_s: FloatArray, layer: IntArray, layer_count: int, filament_mm: float, filament_area_mm2: float,
-    density_g_cm3: float,
+    print_time_s: float, layer_times_s: FloatArray, filament_mm: float, filament_area_mm2: float, density_g_cm3: float
 ) -> Estimate:
-    """The ``Estimate`` of moves lasting ``times_s`` ((n,) s) on ``layer`` ((n,) int64, -1 outside layers)."""
-    inside = (layer >= 0) & (layer < layer_count)
-    per_layer = np.bincount(layer[inside], weights=times_s[inside], minlength=layer_count)
+    """The ``Estimate`` of a program lasting ``print_time_s``, ``layer_times_s`` ((layers,) s) of it in each layer."""
     volume = filament_mm * filament_area_mm2
     return Estimate(
-        print_time_s=float(times_s.sum()),
+        print_time_s=print_time_s,
         filament_mm=filament_mm,
         filament_mm3=volume,
         filament_g=volume / 1000.0 * density_g_cm3,
-        layer_times_s=tuple(float(t) for t in per_layer[:layer_count]),
+        layer_times_s=tuple(float(t) for t in layer_times_s),
     )
 
 

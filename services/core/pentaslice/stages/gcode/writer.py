@@ -10,7 +10,7 @@ from pentaslice import __version__
 from pentaslice.dialects import Dialect, dialect_for
 from pentaslice.kinematics import Kinematics, kinematics_for
 from pentaslice.stages.gcode.emitter import Emitter
-from pentaslice.stages.gcode.estimate import Estimate, format_duration, move_times_s, summarize
+from pentaslice.stages.gcode.estimate import Estimate, format_duration, summarize
 from pentaslice.stages.gcode.extrusion import filament_area_mm2
 from pentaslice.stages.gcode.templates import check_template, render_template, template_names, template_values
 from pentaslice.toolpaths import Toolpaths
@@ -92,15 +92,14 @@ def write_gcode(
     values = template_values(settings, profile, layer_count)
     start = _start(dialect, profile, settings, values)
     end = render_template(profile.end_gcode, values, "the printer profile's end_gcode")
-    emitter = Emitter(settings, profile, dialect, kinematics)
+    emitter = Emitter(settings, profile, dialect, kinematics, layer_count)
     for index, plan in enumerate(toolpaths.layers):
         emitter.layer(plan, index)
         if progress is not None:
             progress(0.9 * (index + 1) / layer_count)
-    motion = emitter.motion()
+    print_time_s, layer_times_s = emitter.planned_times_s()
     estimate = summarize(
-        move_times_s(motion, profile.limits), motion.layer, layer_count, emitter.extruded_mm,
-        filament_area_mm2(profile), settings.filament_density_g_cm3,
+        print_time_s, layer_times_s, emitter.extruded_mm, filament_area_mm2(profile), settings.filament_density_g_cm3
     )
     head = _header(dialect, kinematics, profile, settings, header, layer_count, emitter.arcs_written > 0)
     before = [*head, *start, *dialect.preamble(settings.relative_e, layer_count)]

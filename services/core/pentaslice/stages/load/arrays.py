@@ -61,7 +61,7 @@ def group_rows(rows: NDArray[np.generic], hash_bits: int | None = None) -> tuple
     hashes = bits[:, 0].astype(np.uint64)
     for column in range(1, bits.shape[1]):
         hashes *= _MIX
-        hashes ^= bits[:, column].astype(np.uint64)
+        np.bitwise_xor(hashes, bits[:, column], out=hashes)
     hashes ^= hashes >> np.uint64(31)
     hashes *= _FINAL
     hashes >>= np.uint64(64 - hash_bits)
@@ -70,16 +70,19 @@ def group_rows(rows: NDArray[np.generic], hash_bits: int | None = None) -> tuple
     starts = np.empty(count, dtype=bool)
     starts[0] = True
     np.not_equal(sorted_hashes[1:], sorted_hashes[:-1], out=starts[1:])
-    del sorted_hashes
     first = order[starts]
+    # The sorted hashes are done with: their buffer takes the group numbers in sorted order.
+    group_in_order = np.cumsum(starts, out=sorted_hashes)
+    del starts, sorted_hashes
+    group_in_order -= 1
     inverse = np.empty(count, np.int64)
-    inverse[order] = np.cumsum(starts) - 1
-    del order, starts
-    representative = first[inverse]
+    inverse[order] = group_in_order
+    del order, group_in_order
     differs = np.zeros(count, dtype=bool)
-    for column in range(bits.shape[1]):
-        differs |= bits[:, column] != bits[representative, column]
-    del representative
+    for chunk in chunks(count):
+        representative = first[inverse[chunk]]
+        for column in range(bits.shape[1]):
+            differs[chunk] |= bits[chunk, column] != bits[representative, column]
     if differs.any():
         colliding = np.flatnonzero(differs)
         _, colliding_first, colliding_group = np.unique(bits[colliding], axis=0, return_index=True, return_inverse=True)
@@ -92,9 +95,14 @@ def number_by_first(first: IntArray, inverse: IntArray) -> tuple[IntArray, IntAr
     """Renumber groups so that group i is the one whose first member comes i-th.
 
     first: (u,) distinct int64 row indices; inverse: (k,) int64 group of every row. Returns both
-    renumbered, first ascending.
+    renumbered, first ascending; ``inverse`` is consumed (renumbered in place).
     """
     taken = np.zeros(int(first.max()) + 1 if len(first) else 0, dtype=bool)
     taken[first] = True
-    rank = np.cumsum(taken) - 1
-    return np.flatnonzero(taken), rank[first][inverse]
+    rank = np.cumsum(taken)
+    rank -= 1
+    renumber = rank[first]
+    del rank
+    for chunk in chunks(len(inverse)):
+        inverse[chunk] = renumber[inverse[chunk]]
+    return np.flatnonzero(taken), inverse

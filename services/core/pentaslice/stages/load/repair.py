@@ -161,16 +161,25 @@ def _drop_duplicates(faces: IntArray) -> tuple[IntArray, int]:
     zero-thickness double wall), so both go. The first face of the surviving winding is kept.
     """
     a, b, c = faces[:, 0], faces[:, 1], faces[:, 2]
-    low = np.minimum(np.minimum(a, b), c)
-    high = np.maximum(np.maximum(a, b), c)
-    middle = a + b + c - low - high
-    first, group = group_rows(np.stack([low, middle, high], axis=1))
+    # Each face's corners in ascending order, written straight into one (m, 3) array.
+    sorted_corners = np.empty_like(faces)
+    low, middle, high = sorted_corners[:, 0], sorted_corners[:, 1], sorted_corners[:, 2]
+    np.minimum(np.minimum(a, b, out=low), c, out=low)
+    np.maximum(np.maximum(a, b, out=high), c, out=high)
+    np.add(a, b, out=middle)
+    middle += c
+    middle -= low
+    middle -= high
+    first, group = group_rows(sorted_corners)
     if len(first) == len(faces):
         return faces, 0
     in_sorted_order = np.where(a == low, b == middle, np.where(b == low, c == middle, a == middle))
-    sign = np.where(in_sorted_order, 1, -1)
-    survivor_sign = np.sign(np.bincount(group, weights=sign)).astype(np.int64)[group]
+    del sorted_corners, low, middle, high
+    sign = np.where(in_sorted_order, np.int8(1), np.int8(-1))
+    del in_sorted_order
+    survivor_sign = np.sign(np.bincount(group, weights=sign)).astype(np.int8)[group]
     candidates = np.flatnonzero(sign == survivor_sign)
+    del sign, survivor_sign
     _, first_candidate = np.unique(group[candidates], return_index=True)
     keep = np.sort(candidates[first_candidate])
     return faces[keep], len(faces) - len(keep)

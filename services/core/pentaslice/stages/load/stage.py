@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,19 +34,20 @@ class _Part:
 
 
 def load_model(
-    sources: Sequence[ModelSource],
+    sources: Iterable[ModelSource],
     settings: LoadSettings,
     profile: PrinterProfile,
     tol: Tolerance = DEFAULT_TOLERANCE,
 ) -> LoadedModel:
     """Read, repair and place every source; one mesh on the bed, z = 0, centred in XY.
 
-    Raises InputError for files that cannot be read and MeshError for models that cannot be
-    printed (no triangles, non-finite, zero volume, larger than the build volume).
+    ``sources`` is iterated once: an iterator that reads each file when asked holds only one
+    file's bytes at a time. Raises InputError for files that cannot be read and MeshError for
+    models that cannot be printed (no triangles, non-finite, zero volume, larger than the build volume).
     """
-    if not sources:
-        raise InputError("no input model given")
     parts = [_load_part(source, settings, tol) for source in sources]
+    if not parts:
+        raise InputError("no input model given")
     for part in parts:
         size = part.mesh.bounds[1] - part.mesh.bounds[0]
         check_build_volume(f"{part.name} is", size, profile, _TOO_LARGE_HINT)

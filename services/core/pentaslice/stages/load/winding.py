@@ -3,9 +3,10 @@
 Faces are connected through manifold edges (exactly two faces). Making a body's winding
 consistent is a two-colouring of that face graph: each face is a node twice, as stored (f) and
 flipped (f + m); an adjacency whose faces agree links f-g and f'-g', one whose faces disagree
-links f-g' and f'-g. Connected components of that doubled graph then give, in one C call, every
+links f-g' and f'-g. Connected components of that doubled graph then give, in C calls, every
 face's orientation relative to the rest of its body; a body whose two copies fall into one
-component is non-orientable (a Moebius-like mesh) and is left as it is.
+component is non-orientable (a Moebius-like mesh) and is left as it is. The doubled graph is
+built on patches of faces already wound alike, not on faces, which halves its memory.
 """
 
 from __future__ import annotations
@@ -71,7 +72,7 @@ def edge_topology(faces: IntArray, vertex_count: int) -> EdgeTopology:
     forward = starts < ends
     keys = np.minimum(starts, ends)
     keys *= vertex_count
-    keys += np.maximum(starts, ends)
+    keys += np.maximum(starts, ends, out=ends)
     del ends
     order, sorted_keys = sort_keys(keys, vertex_count * vertex_count)
     del keys
@@ -81,19 +82,26 @@ def edge_topology(faces: IntArray, vertex_count: int) -> EdgeTopology:
     del sorted_keys
     run_starts = np.flatnonzero(new_run)
     del new_run
-    run_lengths = np.diff(np.append(run_starts, len(order)))
+    run_lengths = np.diff(run_starts, append=len(order))
     pairs = run_starts[run_lengths == 2]
-    first_edge, second_edge = order[pairs], order[pairs + 1]
-    pair_faces = np.empty((len(pairs), 2), np.int32)
-    pair_faces[:, 0] = first_edge // 3
-    pair_faces[:, 1] = second_edge // 3
+    del run_starts
+    first_edge = order[pairs]
+    pairs += 1
+    second_edge = order[pairs]
+    del pairs
+    pair_same_direction = forward[first_edge] == forward[second_edge]
+    del forward
+    pair_faces = np.empty((len(first_edge), 2), np.int32)
+    np.floor_divide(first_edge, 3, out=pair_faces[:, 0], casting="unsafe")
+    np.floor_divide(second_edge, 3, out=pair_faces[:, 1], casting="unsafe")
+    del first_edge, second_edge
     edge_face_counts = np.empty(len(order), np.int32)
     edge_face_counts[order] = np.repeat(run_lengths.astype(np.int32), run_lengths)
     return EdgeTopology(
         open_edges=int(np.count_nonzero(run_lengths == 1)),
         non_manifold_edges=int(np.count_nonzero(run_lengths > 2)),
         pair_faces=pair_faces,
-        pair_same_direction=forward[first_edge] == forward[second_edge],
+        pair_same_direction=pair_same_direction,
         edge_face_counts=edge_face_counts.reshape(-1, 3),
     )
 
@@ -119,18 +127,26 @@ def _relative_orientation(topology: EdgeTopology, count: int) -> tuple[IntArray,
     Returns body: (m,) int64 body of every face, numbered from 0; in_lower: (m,) bool whether the
     face as stored belongs to the lower-numbered of its body's two orientation classes; and the
     number of non-orientable bodies (whose faces are in neither class: in_lower is all False).
+
+    Faces joined by edges whose windings agree first form patches wound alike (one graph on the
+    faces, half the size of the doubled one); only the few edges whose windings disagree then link
+    the patches, in a doubled graph of patches. Components are numbered by their lowest node in both
+    graphs, so bodies and classes come out exactly as from the doubled face graph.
     """
     first, second = topology.pair_faces[:, 0], topology.pair_faces[:, 1]
-    same = topology.pair_same_direction.astype(np.int32)
-    rows = np.concatenate([first, first + count])
-    cols = np.concatenate([second + count * same, second + count * (1 - same)])
-    del same
-    # int32 indices halve the graph's memory; scipy's graph routines use int32 anyway.
-    graph = coo_matrix((np.ones(len(rows), np.int8), (rows, cols)), shape=(2 * count, 2 * count))
-    del rows, cols
-    _, labels = connected_components(graph, directed=False)
+    disagree = topology.pair_same_direction
+    agree = ~disagree
+    # int8 weights and int32 indices keep the graph small; scipy's graph routines use int32 anyway.
+    graph = coo_matrix((np.ones(int(agree.sum()), np.int8), (first[agree], second[agree])), shape=(count, count))
+    del agree
+    patches, patch = connected_components(graph, directed=False)
     del graph
-    as_stored, flipped = labels[:count], labels[count:]
+    a, b = patch[first[disagree]], patch[second[disagree]]
+    rows, cols = np.concatenate([a, a + patches]), np.concatenate([b + patches, b])
+    doubled = coo_matrix((np.ones(len(rows), np.int8), (rows, cols)), shape=(2 * patches, 2 * patches))
+    _, labels = connected_components(doubled, directed=False)
+    as_stored, flipped = labels[patch], labels[patch + patches]
+    del patch
     body_label = np.minimum(as_stored, flipped)
     used = np.zeros(int(labels.max()) + 1, dtype=bool)
     used[body_label] = True
@@ -208,11 +224,12 @@ def _face_bounds(vertices: FloatArray, faces: IntArray) -> tuple[Float32Array, F
     """(m, 3) float32 min and max corner of every face's box, rounded outwards (half the memory)."""
     low = np.empty((len(faces), 3), np.float32)
     high = np.empty((len(faces), 3), np.float32)
-    for axis in range(3):
-        # Column-wise minimum: numpy's min(axis=1) over rows of three is several times slower.
-        a, b, c = (np.take(vertices[:, axis], faces[:, corner]) for corner in range(3))
-        low[:, axis] = np.nextafter(np.minimum(np.minimum(a, b), c).astype(np.float32), np.float32(-np.inf))
-        high[:, axis] = np.nextafter(np.maximum(np.maximum(a, b), c).astype(np.float32), np.float32(np.inf))
+    for chunk in chunks(len(faces)):
+        for axis in range(3):
+            # Column-wise minimum: numpy's min(axis=1) over rows of three is several times slower.
+            a, b, c = (np.take(vertices[:, axis], faces[chunk, corner]) for corner in range(3))
+            low[chunk, axis] = np.nextafter(np.minimum(np.minimum(a, b), c).astype(np.float32), np.float32(-np.inf))
+            high[chunk, axis] = np.nextafter(np.maximum(np.maximum(a, b), c).astype(np.float32), np.float32(np.inf))
     return low, high
 
 
