@@ -10,6 +10,7 @@ the geometric repair in ``repair.py``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import pairwise
 
 import numpy as np
 from numpy.typing import NDArray
@@ -59,21 +60,39 @@ def clear_planes(vertex_z: FloatArray, planes: FloatArray, nudge_mm: float) -> F
     return out
 
 
-def _crossings(mesh: Mesh, planes: FloatArray) -> tuple[IntArray, IntArray]:
-    """(k,) face and (k,) plane indices of every face/plane crossing, grouped by face."""
-    z = mesh.vertices[:, 2][mesh.faces]
-    first = np.searchsorted(planes, z.min(axis=1), side="right")
-    last = np.searchsorted(planes, z.max(axis=1), side="left")
+# Crossings handled at once: bounds the transient memory of a cut to ~100 MB whatever the mesh.
+_BLOCK_CROSSINGS = 400_000
+
+
+def _crossings(zmin: FloatArray, zmax: FloatArray, planes: FloatArray) -> tuple[IntArray, IntArray]:
+    """(k,) face and (k,) plane indices of every face/plane crossing, grouped by face.
+
+    zmin, zmax: (m,) float64 mm extent of each face; planes: (n,) float64 mm, increasing.
+    """
+    near = np.flatnonzero((zmax > planes[0]) & (zmin < planes[-1]))
+    first = np.searchsorted(planes, zmin[near], side="right")
+    last = np.searchsorted(planes, zmax[near], side="left")
     counts = np.maximum(last - first, 0)
-    face = np.repeat(np.arange(len(counts), dtype=np.int64), counts)
+    face = np.repeat(near, counts)
     offsets = np.cumsum(counts) - counts
-    plane = first[face] + (np.arange(len(face), dtype=np.int64) - offsets[face])
+    local = np.repeat(np.arange(len(near), dtype=np.int64), counts)
+    plane = first[local] + (np.arange(len(face), dtype=np.int64) - offsets[local])
     return face, plane
 
 
-def _segments(mesh: Mesh, planes: FloatArray) -> tuple[FloatArray, IntArray, IntArray, IntArray]:
+def _plane_blocks(zmin: FloatArray, zmax: FloatArray, planes: FloatArray) -> list[tuple[int, int]]:
+    """Consecutive plane ranges [lo, hi) holding about _BLOCK_CROSSINGS crossings each."""
+    per_plane = np.searchsorted(np.sort(zmin), planes) - np.searchsorted(np.sort(zmax), planes)
+    total = np.cumsum(per_plane)
+    cuts = np.searchsorted(total, np.arange(_BLOCK_CROSSINGS, int(total[-1]) + 1, _BLOCK_CROSSINGS), side="right")
+    edges = np.unique(np.r_[0, np.clip(cuts, 1, len(planes)), len(planes)])
+    return [(int(a), int(b)) for a, b in pairwise(edges)]
+
+
+def _segments(
+    mesh: Mesh, face: IntArray, plane: IntArray, planes: FloatArray
+) -> tuple[FloatArray, IntArray, IntArray, IntArray]:
     """Directed segments: (k, 2, 2) float64 mm start/end points, (k,) start key, end key, plane."""
-    face, plane = _crossings(mesh, planes)
     corners = mesh.faces[face]  # (k, 3)
     p = planes[plane]
     above = mesh.vertices[corners, 2] > p[:, None]  # (k, 3)
@@ -137,8 +156,36 @@ def _rank_to_tail(nxt: IntArray) -> IntArray:
 
 
 def link_sections(mesh: Mesh, planes: FloatArray) -> Chains:
-    """Cut ``mesh`` with the planes z = planes[i] ((n,) float64 mm, increasing) and link the cuts."""
-    points, start_key, end_key, plane = _segments(mesh, planes)
+    """Cut ``mesh`` with the planes z = planes[i] ((n,) float64 mm, increasing) and link the cuts.
+
+    Planes are cut in blocks so that the per-crossing arrays stay small on big meshes.
+    """
+    z = mesh.vertices[:, 2][mesh.faces]
+    zmin, zmax = z.min(axis=1), z.max(axis=1)
+    del z
+    blocks = []
+    for lo, hi in _plane_blocks(zmin, zmax, planes):
+        face, local = _crossings(zmin, zmax, planes[lo:hi])
+        chains = _link(*_segments(mesh, face, local, planes[lo:hi]))
+        blocks.append(Chains(chains.points, chains.starts, chains.plane + lo, chains.closed))
+    return _concatenate(blocks)
+
+
+def _concatenate(blocks: list[Chains]) -> Chains:
+    if len(blocks) == 1:
+        return blocks[0]
+    offsets = np.cumsum([0] + [len(b.points) for b in blocks[:-1]])
+    starts = np.concatenate([b.starts[:-1] + off for b, off in zip(blocks, offsets, strict=True)])
+    return Chains(
+        np.concatenate([b.points for b in blocks]),
+        np.r_[starts, sum(len(b.points) for b in blocks)].astype(np.int64),
+        np.concatenate([b.plane for b in blocks]),
+        np.concatenate([b.closed for b in blocks]),
+    )
+
+
+def _link(points: FloatArray, start_key: IntArray, end_key: IntArray, plane: IntArray) -> Chains:
+    """Link one block's segments into chains (rings where topology closes them)."""
     k = len(plane)
     if k == 0:
         empty_i = np.zeros(0, dtype=np.int64)
