@@ -201,3 +201,20 @@ def test_real_models_slice_to_closed_contours_on_every_layer(name: str) -> None:
     # Nothing is dropped: the sliced volume is the mesh's own (signed) volume.
     sliced = sum(layer.area.area * layer.height_mm for layer in stack.layers)
     assert sliced == pytest.approx(float(tm.volume), rel=0.01)
+
+
+def test_cutting_in_plane_blocks_gives_the_same_chains(monkeypatch: pytest.MonkeyPatch) -> None:
+    from pentaslice.stages.slicing import sections
+
+    mesh = as_mesh(trimesh.creation.icosphere(subdivisions=4, radius=10.0))
+    whole = slice_layers(mesh, SliceSettings())
+    monkeypatch.setattr(sections, "_BLOCK_CROSSINGS", 500)
+    assert len(sections._plane_blocks(*_face_extent(mesh), np.linspace(0.1, 19.9, 100))) > 5
+    blocked = slice_layers(mesh, SliceSettings())
+    for a, b in zip(whole.layers, blocked.layers, strict=True):
+        assert a.area.area == pytest.approx(b.area.area, rel=1e-12)
+
+
+def _face_extent(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
+    z = mesh.vertices[:, 2][mesh.faces]
+    return z.min(axis=1), z.max(axis=1)
