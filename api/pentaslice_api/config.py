@@ -1,0 +1,68 @@
+"""API configuration: read from the environment once, at the edge (``ApiConfig.from_env``)."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+DEFAULT_MAX_UPLOAD_BYTES = 256 * 1024 * 1024
+
+
+class ConfigError(ValueError):
+    """A missing or malformed environment variable; the message names it."""
+
+
+def default_data_dir(env: Mapping[str, str]) -> Path:
+    """``$XDG_DATA_HOME/pentaslice``, else ``~/.local/share/pentaslice``."""
+    base = env.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
+    return Path(base) / "pentaslice"
+
+
+@dataclass(frozen=True)
+class ApiConfig:
+    redis_url: str
+    data_dir: Path
+    artifacts_url: str
+    admin_token: str | None = None
+    max_upload_bytes: int = DEFAULT_MAX_UPLOAD_BYTES
+    token_cache_s: float = 5.0
+    """How long a verified token is trusted without asking Redis (a revoked token works this long)."""
+    ready_cache_s: float = 2.0
+    """How long the /readyz answer (Redis ping and worker ping) is reused."""
+    worker_ping_timeout_s: float = 1.0
+    sse_heartbeat_s: float = 15.0
+    """Idle time after which an event stream sends a comment line, so proxies keep it open."""
+    redis_outage_s: float = 5.0
+    """How long a request retries through a Redis outage (a restart) before answering 503."""
+
+    @classmethod
+    def from_env(cls, env: Mapping[str, str] | None = None) -> ApiConfig:
+        """Configuration from ``PENTASLICE_*`` variables (``env`` defaults to ``os.environ``)."""
+        env = os.environ if env is None else env  # noqa: TID251 - the API's edge: the one place it reads env
+        redis_url = env.get("PENTASLICE_REDIS_URL", "").strip()
+        if not redis_url:
+            raise ConfigError("PENTASLICE_REDIS_URL is not set: give the Redis URL (redis://host:6379/0 or unix:///path)")
+        data_dir = Path(env.get("PENTASLICE_DATA_DIR") or default_data_dir(env)).expanduser()
+        artifacts_url = env.get("PENTASLICE_ARTIFACTS") or str(data_dir / "artifacts")
+        return cls(
+            redis_url=redis_url,
+            data_dir=data_dir,
+            artifacts_url=artifacts_url,
+            admin_token=env.get("PENTASLICE_ADMIN_TOKEN") or None,
+            max_upload_bytes=_positive_int(env, "PENTASLICE_MAX_UPLOAD_BYTES", DEFAULT_MAX_UPLOAD_BYTES),
+        )
+
+
+def _positive_int(env: Mapping[str, str], name: str, default: int) -> int:
+    raw = env.get(name)
+    if raw is None or not raw.strip():
+        return default
+    try:
+        value = int(raw.strip().replace("_", ""))
+    except ValueError:
+        raise ConfigError(f"{name} must be a whole number of bytes, got {raw!r}") from None
+    if value <= 0:
+        raise ConfigError(f"{name} must be positive, got {value}")
+    return value
