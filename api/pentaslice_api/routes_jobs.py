@@ -170,7 +170,7 @@ async def create_job(request: Request, caller: Caller) -> Response:
 
 async def _enqueue(svc: Services, record: JobRecord, stage: str) -> None:
     try:
-        await anyio.to_thread.run_sync(svc.enqueue, record.id, stage)
+        await anyio.to_thread.run_sync(svc.enqueue, record.id, stage, record.run)
     except Exception as exc:
         log.exception("could not queue job %s", record.id)
         reason = "the job could not be queued (broker unreachable); retry it"

@@ -96,9 +96,9 @@ class Services:
             profiles=builtin_profiles(),
         )
 
-    def enqueue(self, job_id: str, stage: str) -> None:
-        """Queue the job's ``stage`` task by name (the API never imports worker code)."""
-        self.celery.send_task(task_name(stage), args=[job_id], queue=QUEUE)
+    def enqueue(self, job_id: str, stage: str, run: int) -> None:
+        """Queue the job's ``stage`` task of submission ``run`` by name (the API never imports worker code)."""
+        self.celery.send_task(task_name(stage), args=[job_id, run], queue=QUEUE)
 
     async def close(self) -> None:
         await self.aredis.aclose()

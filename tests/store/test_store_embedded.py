@@ -93,3 +93,33 @@ def test_celery_broker_url() -> None:
     assert celery_broker_url("unix:///run/p/redis.sock") == "redis+socket:///run/p/redis.sock"
     assert celery_broker_url("unix:///run/p/redis.sock?db=2") == "redis+socket:///run/p/redis.sock?db=2"
     assert celery_broker_url("redis://host:6379/0") == "redis://host:6379/0"
+
+
+def test_the_server_goes_when_its_owner_is_killed(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    script = (
+        "import sys, time; from pathlib import Path; from pentaslice_store import EmbeddedRedis\n"
+        "r = EmbeddedRedis(Path(sys.argv[1])); r.start(); print(r.process.pid, flush=True); time.sleep(60)\n"
+    )
+    owner = subprocess.Popen([sys.executable, "-c", script, str(tmp_path)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert owner.stdout is not None
+        server_pid = int(owner.stdout.readline())
+        os.kill(owner.pid, signal.SIGKILL)  # no stop(): the owner dies without cleaning up
+        owner.wait(timeout=10)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and _alive(server_pid):
+            time.sleep(0.05)
+        assert not _alive(server_pid), "redis-server outlived the process that started it"
+    finally:
+        owner.kill()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as stat:
+            return stat.read().split()[2] != "Z"
+    except FileNotFoundError:
+        return False

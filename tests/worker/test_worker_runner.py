@@ -20,7 +20,7 @@ def parts(clean_redis: redis.Redis, tmp_path: Path) -> Iterator[tuple[StageRunne
     artifacts = DirectoryStore(tmp_path / "artifacts")
     sent: Sent = []
     yield (
-        StageRunner(jobs, artifacts, lambda stage, job_id: sent.append((stage, job_id)), max_attempts=2),
+        StageRunner(jobs, artifacts, lambda stage, job_id, run: sent.append((stage, job_id)), max_attempts=2),
         jobs,
         artifacts,
         sent,
@@ -104,3 +104,35 @@ def test_a_task_killed_by_the_hard_time_limit_fails_its_job(parts, models_dir: P
     runner.fail_unhandled("path", "j1", RuntimeError("late"), time_limit_s=1800.0)  # an over job stays as it is
     again = jobs.get("j1")
     assert again is not None and again.error == record.error
+
+
+def test_tasks_of_an_earlier_run_are_dropped_after_a_retry(parts, models_dir: Path) -> None:
+    runner, jobs, artifacts, sent = parts
+    make_job(jobs, artifacts, models_dir)
+    jobs.request_cancel("j1")  # canceled while queued: its ingest task is still in the queue
+    assert jobs.get("j1").status is JobStatus.CANCELED
+    again = jobs.reset_for_retry("j1")
+    assert again is not None and again.run == 2
+    assert runner.run("ingest", "j1", 1) == "stale"  # the old task: nothing runs twice
+    assert sent == []
+    assert runner.run("ingest", "j1", 2) == "done"
+    assert sent == [("slice", "j1")]
+
+
+def test_a_job_deleted_while_its_stage_runs_stops_quietly(parts, models_dir: Path) -> None:
+    runner, jobs, artifacts, sent = parts
+    make_job(jobs, artifacts, models_dir)
+    assert runner.run("ingest", "j1") == "done"
+    real_update = jobs.update
+
+    def delete_then_update(job_id: str, **changes: object) -> JobRecord:
+        if "progress" in changes and changes["progress"] > 0.25:
+            jobs.delete(job_id)
+        return real_update(job_id, **changes)
+
+    runner.progress_interval_s = 0.0
+    jobs.update = delete_then_update  # type: ignore[method-assign]  # deletes for real, mid-stage
+    assert runner.run("slice", "j1") == "canceled"
+    assert jobs.get("j1") is None
+    assert not jobs.redis.exists("pentaslice:job:j1:events"), "no orphan event stream"
+    assert sent == [("slice", "j1")], "nothing queued after the deleted job's slice stage"

@@ -24,8 +24,8 @@ from pentaslice_store import ArtifactStore, JobStore
 
 log = logging.getLogger("pentaslice.worker")
 
-Enqueue = Callable[[str, str], None]
-"""Queue the task of (stage name, job id)."""
+Enqueue = Callable[[str, str, int], None]
+"""Queue the task of (stage name, job id, run)."""
 
 EventType = Literal["status", "stage", "progress", "warning"]
 ACTIVE = (JobStatus.QUEUED, JobStatus.RUNNING)
@@ -53,13 +53,17 @@ class StageRunner:
         self.soft_time_limit_s = soft_time_limit_s
         self.progress_interval_s = progress_interval_s
 
-    def run(self, stage_name: str, job_id: str) -> str:
+    def run(self, stage_name: str, job_id: str, run: int | None = None) -> str:
         """Run ``stage_name`` for the job; returns what happened: done, skipped, canceled, failed,
-        finished (the job was already over) or missing (the job was deleted)."""
+        finished (the job was already over), missing (the job was deleted) or stale (the task
+        belongs to an earlier submission of a job that was retried since)."""
         record = self.jobs.get(job_id)
         if record is None:
             log.warning("job %s: %s task for a job that no longer exists", job_id, stage_name)
             return "missing"
+        if run is not None and run != record.run:
+            log.info("job %s: %s task of run %d dropped, the job is on run %d", job_id, stage_name, run, record.run)
+            return "stale"
         if record.status.finished:
             log.info("job %s: %s task for a %s job, nothing to do", job_id, stage_name, record.status.value)
             return "finished"
@@ -183,7 +187,7 @@ class StageRunner:
             self._finish(record.id)
         elif not resumed or (names.index(record.stage) if record.stage in names else -1) <= index:
             # a redelivered task re-sends the next stage only if the chain had not moved past it already
-            self.enqueue(names[index + 1], record.id)
+            self.enqueue(names[index + 1], record.id, record.run)
         return "skipped" if resumed else "done"
 
     def _finish(self, job_id: str) -> None:
@@ -259,8 +263,11 @@ class _Progress:
             return
         self._last_event = now
         overall = (self.index + min(1.0, max(0.0, fraction))) / self.count
+        try:
+            self.runner.jobs.update(self.job_id, progress=overall)
+        except KeyError:  # deleted while running: stop like a cancel, and leave no orphan event stream
+            raise JobCanceled(self.job_id) from None
         self.runner._event(self.job_id, "progress", JobStatus.RUNNING, self.stage, overall)
-        self.runner.jobs.update(self.job_id, progress=overall)
 
     def check_cancel(self, force: bool = False, now: float | None = None) -> None:
         now = time.monotonic() if now is None else now

@@ -17,8 +17,8 @@ _runners: dict[int, StageRunner] = {}
 """One runner (Redis connections, artifact store) per process: pool children must not share sockets."""
 
 
-def enqueue(stage: str, job_id: str) -> None:
-    app.send_task(task_name(stage), args=[job_id], queue=QUEUE)
+def enqueue(stage: str, job_id: str, run: int) -> None:
+    app.send_task(task_name(stage), args=[job_id, run], queue=QUEUE)
 
 
 def runner() -> StageRunner:
@@ -48,8 +48,8 @@ class StageTask(Task):  # type: ignore[misc]  # celery is untyped
 
 
 def _stage_task(stage: str) -> Task:
-    def run_stage(job_id: str) -> str:
-        return runner().run(stage, job_id)
+    def run_stage(job_id: str, run: int | None = None) -> str:
+        return runner().run(stage, job_id, run)
 
     run_stage.__name__ = run_stage.__qualname__ = f"run_{stage}"
     task: Task = app.task(name=task_name(stage), base=StageTask, ignore_result=True)(run_stage)

@@ -85,6 +85,7 @@ class JobRecord(BaseModel):
     report: dict[str, Any] | None = None
     error: JobError | None = None
     attempts: dict[str, int] = Field(default_factory=dict, description="Deliveries per stage.")
+    run: int = Field(1, ge=1, description="Submission number: a retry starts run + 1; tasks of older runs are dropped.")
     cancel_requested: bool = False
     created_at: datetime = Field(default_factory=utcnow)
     updated_at: datetime = Field(default_factory=utcnow)

@@ -10,13 +10,17 @@ a short Redis outage (a restart), so a worker in the middle of a stage rides it 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import hashlib
 import logging
+import os
 import shutil
 import signal
 import subprocess
+import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from types import TracebackType
 from typing import IO
@@ -126,6 +130,7 @@ class EmbeddedRedis:
             stderr=subprocess.STDOUT,
             cwd=self.data_dir,
             start_new_session=True,
+            preexec_fn=die_with_parent(),  # a kill -9 of our process must not orphan the server on its AOF
         )
         try:
             self._wait_ready()
@@ -245,3 +250,19 @@ def celery_broker_url(redis_url: str) -> str:
         query = f"?{parsed.query}" if parsed.query else ""
         return f"redis+socket://{parsed.path}{query}"
     return redis_url
+
+
+def die_with_parent() -> Callable[[], None] | None:
+    """A pre-exec hook asking Linux to SIGTERM the child when its parent dies without stopping it."""
+    if not sys.platform.startswith("linux"):
+        return None
+    libc = ctypes.CDLL(None, use_errno=True)
+    parent = os.getpid()
+    pr_set_pdeathsig = 1
+
+    def hook() -> None:
+        libc.prctl(pr_set_pdeathsig, signal.SIGTERM, 0, 0, 0)
+        if os.getppid() != parent:  # the parent died between fork and prctl
+            os._exit(1)
+
+    return hook

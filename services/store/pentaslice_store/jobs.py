@@ -177,7 +177,11 @@ class JobStore:
     def reset_for_retry(self, job_id: str) -> JobRecord | None:
         """Make a failed or canceled job queued again (stored artifacts are kept, so finished stages
         are skipped); None when the job is missing or not failed/canceled. The caller enqueues it."""
-        record = self.transition(job_id, [JobStatus.FAILED, JobStatus.CANCELED], JobStatus.QUEUED, **R.retry_changes())
+        current = self.get(job_id)
+        if current is None:
+            return None
+        retried = [JobStatus.FAILED, JobStatus.CANCELED]
+        record = self.transition(job_id, retried, JobStatus.QUEUED, run=current.run + 1, **R.retry_changes())
         if record is not None:
             self.redis.delete(R.cancel_key(job_id), R.attempts_key(job_id))
         return record

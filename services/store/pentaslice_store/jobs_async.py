@@ -142,9 +142,11 @@ class AsyncJobStore:
         return bool(await self.redis.exists(R.cancel_key(job_id)))
 
     async def reset_for_retry(self, job_id: str) -> JobRecord | None:
-        record = await self.transition(
-            job_id, [JobStatus.FAILED, JobStatus.CANCELED], JobStatus.QUEUED, **R.retry_changes()
-        )
+        current = await self.get(job_id)
+        if current is None:
+            return None
+        retried = [JobStatus.FAILED, JobStatus.CANCELED]
+        record = await self.transition(job_id, retried, JobStatus.QUEUED, run=current.run + 1, **R.retry_changes())
         if record is not None:
             await self.redis.delete(R.cancel_key(job_id), R.attempts_key(job_id))
         return record
