@@ -181,7 +181,7 @@ class Stack:
                      "PYTHONUNBUFFERED": "1"}
         child_env.setdefault("PENTASLICE_ARTIFACTS", str(data_dir / "artifacts"))
         url = f"http://{_url_host(host)}:{port}"
-        self.api = _spawn([sys.executable, "-m", "pentaslice_api", "--host", host, "--port", str(port)],
+        self.api = _spawn([sys.executable, "-P", "-m", "pentaslice_api", "--host", host, "--port", str(port)],
                           child_env, self.logs / "api.log")
         self.worker = _spawn(_worker_command(workers), child_env, self.logs / "worker.log")
         _say(f"API {url} (docs at {url}/docs)")
@@ -304,12 +304,14 @@ def _spawn(cmd: list[str], env: dict[str, str], log_path: Path) -> subprocess.Po
     with log_path.open("ab") as log:
         log.write(f"\n==== {time.strftime('%Y-%m-%d %H:%M:%S')} {' '.join(cmd)}\n".encode())
         log.flush()
+        # cwd in our own folder and -P: a stray module in the user's directory (say a timeit.py)
+        # must not shadow the standard library in the children
         return subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-                                start_new_session=True, preexec_fn=die_with_parent())
+                                cwd=log_path.parent, start_new_session=True, preexec_fn=die_with_parent())
 
 
 def _worker_command(workers: int) -> list[str]:
-    return [sys.executable, "-m", "celery", "-A", "pentaslice_worker.app", "worker", "-Q", QUEUE,
+    return [sys.executable, "-P", "-m", "celery", "-A", "pentaslice_worker.app", "worker", "-Q", QUEUE,
             "--concurrency", str(workers), "--loglevel", "INFO", "--hostname", f"up-{os.getpid()}@%h",
             "--without-mingle", "--without-gossip"]
 
