@@ -15,7 +15,7 @@ import uuid
 from collections.abc import Iterator
 from pathlib import Path
 from types import TracebackType
-from typing import BinaryIO, Protocol
+from typing import IO, BinaryIO, Protocol
 from urllib.parse import parse_qs, unquote, urlparse
 
 from pentaslice_contracts import InputError
@@ -78,14 +78,18 @@ def clamp_range(size: int, start: int, end: int | None) -> tuple[int, int]:
     return min(max(0, start), stop), stop
 
 
-class _DirectoryWriter:
-    def __init__(self, store: DirectoryStore, max_bytes: int | None) -> None:
-        self._store = store
+class HashingWriter:
+    """What every ArtifactWriter shares: the size limit, the running digest, one commit or abort.
+
+    Subclasses write chunks to ``sink`` and say how a finished file is published under its key
+    (``_publish``) or thrown away (``_discard``).
+    """
+
+    def __init__(self, sink: IO[bytes], max_bytes: int | None) -> None:
+        self._sink = sink
         self._max_bytes = max_bytes
         self._hash = hashlib.sha256()
         self._size = 0
-        self._temp = store.temp_dir / f"{uuid.uuid4().hex}.part"
-        self._file = open(self._temp, "xb")  # noqa: SIM115 - kept open across write() calls
         self._done = False
 
     def write(self, chunk: bytes) -> None:
@@ -94,7 +98,7 @@ class _DirectoryWriter:
         if self._max_bytes is not None and self._size + len(chunk) > self._max_bytes:
             self.abort()
             raise ArtifactTooLarge(self._max_bytes)
-        self._file.write(chunk)
+        self._sink.write(chunk)
         self._hash.update(chunk)
         self._size += len(chunk)
 
@@ -103,10 +107,38 @@ class _DirectoryWriter:
             raise ValueError("commit() after commit() or abort()")
         self._done = True
         key = self._hash.hexdigest()
+        self._publish(key)
+        return key, self._size
+
+    def abort(self) -> None:
+        self._done = True
+        self._discard()
+
+    def _publish(self, key: str) -> None:
+        raise NotImplementedError
+
+    def _discard(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self) -> HashingWriter:
+        return self
+
+    def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
+        if not self._done:
+            self.abort()
+
+
+class _DirectoryWriter(HashingWriter):
+    def __init__(self, store: DirectoryStore, max_bytes: int | None) -> None:
+        self._store = store
+        self._temp = store.temp_dir / f"{uuid.uuid4().hex}.part"
+        super().__init__(open(self._temp, "xb"), max_bytes)  # noqa: SIM115 - kept open across write() calls
+
+    def _publish(self, key: str) -> None:
         try:
-            self._file.flush()
-            os.fsync(self._file.fileno())
-            self._file.close()
+            self._sink.flush()
+            os.fsync(self._sink.fileno())
+            self._sink.close()
             final = self._store.path_of(key)
             if final.exists():
                 self._temp.unlink()  # same key, same bytes: the stored copy stands
@@ -115,22 +147,12 @@ class _DirectoryWriter:
                 os.replace(self._temp, final)
                 _fsync_dir(final.parent)
         except BaseException:
-            self._file.close()
-            self._temp.unlink(missing_ok=True)
+            self._discard()
             raise
-        return key, self._size
 
-    def abort(self) -> None:
-        self._done = True
-        self._file.close()
+    def _discard(self) -> None:
+        self._sink.close()
         self._temp.unlink(missing_ok=True)
-
-    def __enter__(self) -> _DirectoryWriter:
-        return self
-
-    def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
-        if not self._done:
-            self.abort()
 
 
 def _fsync_dir(path: Path) -> None:

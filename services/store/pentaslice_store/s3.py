@@ -9,56 +9,28 @@ from __future__ import annotations
 import hashlib
 import tempfile
 from collections.abc import Iterator
-from types import TracebackType
 from typing import Any
 
-from pentaslice_store.artifacts import DEFAULT_CHUNK, ArtifactTooLarge, clamp_range, is_key
+from pentaslice_store.artifacts import DEFAULT_CHUNK, HashingWriter, clamp_range, is_key
 
 _SPOOL_IN_MEMORY = 16 << 20
 
 
-class _S3Writer:
+class _S3Writer(HashingWriter):
     def __init__(self, store: S3Store, max_bytes: int | None) -> None:
         self._store = store
-        self._max_bytes = max_bytes
-        self._hash = hashlib.sha256()
-        self._size = 0
-        self._spool = tempfile.SpooledTemporaryFile(max_size=_SPOOL_IN_MEMORY)  # noqa: SIM115
-        self._done = False
+        super().__init__(tempfile.SpooledTemporaryFile(max_size=_SPOOL_IN_MEMORY), max_bytes)  # noqa: SIM115
 
-    def write(self, chunk: bytes) -> None:
-        if self._done:
-            raise ValueError("write() after commit() or abort()")
-        if self._max_bytes is not None and self._size + len(chunk) > self._max_bytes:
-            self.abort()
-            raise ArtifactTooLarge(self._max_bytes)
-        self._spool.write(chunk)
-        self._hash.update(chunk)
-        self._size += len(chunk)
-
-    def commit(self) -> tuple[str, int]:
-        if self._done:
-            raise ValueError("commit() after commit() or abort()")
-        self._done = True
-        key = self._hash.hexdigest()
+    def _publish(self, key: str) -> None:
         try:
             if not self._store.exists(key):
-                self._spool.seek(0)
-                self._store.client.upload_fileobj(self._spool, self._store.bucket, self._store.object_name(key))
+                self._sink.seek(0)
+                self._store.client.upload_fileobj(self._sink, self._store.bucket, self._store.object_name(key))
         finally:
-            self._spool.close()
-        return key, self._size
+            self._sink.close()
 
-    def abort(self) -> None:
-        self._done = True
-        self._spool.close()
-
-    def __enter__(self) -> _S3Writer:
-        return self
-
-    def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
-        if not self._done:
-            self.abort()
+    def _discard(self) -> None:
+        self._sink.close()
 
 
 class S3Store:
