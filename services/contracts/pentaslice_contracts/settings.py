@@ -12,7 +12,7 @@ import json
 from importlib import resources
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from pentaslice_contracts.errors import SettingsError
 
@@ -128,6 +128,75 @@ class GcodeSettings(_Group):
     decimal_places: int = Field(3, ge=1, le=6, description="Decimals written for X, Y and Z.")
 
 
+OrientPreset = Literal["min-support", "fastest", "best-surface", "strongest"]
+ORIENT_OBJECTIVES = ("support", "contact", "time", "height", "surface", "stability", "strength")
+"""The objective names ``orient.weights`` may weigh (see ``pentaslice orient --help``)."""
+
+
+class OrientSettings(_Group):
+    """Read by ``choose_orientation``: which build direction a part is printed in."""
+
+    preset: OrientPreset = Field(
+        "min-support", description="Which objectives the choice favours; orient.weights replaces it when given."
+    )
+    directions: Literal[42, 162, 642] = Field(
+        162, description="Uniform candidate directions (icosahedron subdivision) before refinement."
+    )
+    hull_faces: int = Field(
+        16, ge=0, le=200, description="Largest flat faces of the convex hull whose normals are also tried."
+    )
+    refine: bool = Field(True, description="Refine around the best few candidates with finer steps.")
+    overhang_angle_deg: float = Field(
+        45.0,
+        ge=0.0,
+        le=89.0,
+        description="Downward faces tilted more than this from vertical need support.",
+    )
+    load_direction: tuple[float, float, float] | None = Field(
+        None, description="Main load direction in the input's frame; layers crossing it are penalised."
+    )
+    weights: dict[str, float] | None = Field(
+        None, description=f"Custom weights of the normalised objectives ({', '.join(ORIENT_OBJECTIVES)})."
+    )
+    ray_grid_cells: int = Field(
+        128, ge=16, le=1024, description="Rays across the part's bounding-sphere diameter for the support ray cast."
+    )
+    min_stability_ratio: float = Field(
+        0.0,
+        ge=-1.0,
+        le=1.0,
+        description="Orientations whose centre of mass lies less far inside the bed contact than this are refused.",
+    )
+    layer_overhead_s: float = Field(
+        3.0, ge=0.0, le=600.0, description="Time estimate: fixed time per layer (travel, layer change, cooling)."
+    )
+    volumetric_flow_mm3_s: float = Field(
+        8.0, gt=0.0, le=200.0, description="Time estimate: mean extrusion rate of part and support."
+    )
+    support_density_ratio: float = Field(
+        0.15, ge=0.0, le=1.0, description="Time estimate: share of the support volume that is extruded."
+    )
+
+    @field_validator("load_direction")
+    @classmethod
+    def _nonzero_load(cls, value: tuple[float, float, float] | None) -> tuple[float, float, float] | None:
+        if value is not None and sum(c * c for c in value) < 1e-12:
+            raise ValueError("load_direction must not be the zero vector")
+        return value
+
+    @field_validator("weights")
+    @classmethod
+    def _known_weights(cls, value: dict[str, float] | None) -> dict[str, float] | None:
+        if value is None:
+            return None
+        unknown = sorted(set(value) - set(ORIENT_OBJECTIVES))
+        if unknown:
+            raise ValueError(f"unknown objective {', '.join(unknown)}; valid: {', '.join(ORIENT_OBJECTIVES)}")
+        if any(not 0.0 <= w <= 1e6 for w in value.values()) or not any(value.values()):
+            raise ValueError("weights must be between 0 and 1e6, and not all 0")
+        return value
+
+
 class Settings(_Group):
     """All settings, one group per stage that reads them."""
 
@@ -135,6 +204,7 @@ class Settings(_Group):
     slice: SliceSettings = SliceSettings()
     path: PathSettings = PathSettings()
     gcode: GcodeSettings = GcodeSettings()
+    orient: OrientSettings = OrientSettings()
 
 
 GROUPS: dict[str, type[_Group]] = {
@@ -142,6 +212,7 @@ GROUPS: dict[str, type[_Group]] = {
     "slice": SliceSettings,
     "path": PathSettings,
     "gcode": GcodeSettings,
+    "orient": OrientSettings,
 }
 
 

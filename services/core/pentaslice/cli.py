@@ -66,8 +66,19 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--json", action="store_true", help="print the profiles as JSON")
     st = sub.add_parser("settings", help="list every setting, or print the JSON schema")
     st.add_argument("--schema", action="store_true", help="print the settings JSON schema")
+    _orient_args(sub.add_parser("orient", help="rank build directions of a model by support, time, surface..."))
     _add_plugin_commands(sub)
     return parser
+
+
+def _orient_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("inputs", nargs="+", metavar="INPUT", help="model files (STL, OBJ, PLY, 3MF)")
+    p.add_argument("--preset", choices=["min-support", "fastest", "best-surface", "strongest"], help="orient preset")
+    p.add_argument("--weights", metavar="NAME=W,...", help="custom weights, e.g. support=1,time=0.2")
+    p.add_argument("--directions", type=int, choices=[42, 162, 642], help="uniform candidate directions")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one setting")
+    p.add_argument("--top", type=int, default=10, help="candidates to print (0: all)")
+    p.add_argument("--json", action="store_true", help="print every candidate with every objective as JSON")
 
 
 def _add_plugin_commands(sub: Any) -> None:
@@ -104,12 +115,19 @@ def resolve_settings(args: argparse.Namespace) -> Settings:
         overrides["load.scale_ratio"] = args.scale
     if args.units:
         overrides["load.units"] = args.units
-    for item in args.set:
+    overrides.update(parse_set(args.set))
+    return apply_overrides(settings, overrides)
+
+
+def parse_set(items: Sequence[str]) -> dict[str, str]:
+    """``--set KEY=VALUE`` arguments as overrides (values are typed by ``apply_overrides``)."""
+    overrides = {}
+    for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
             raise SettingsError(f"--set expects KEY=VALUE, got '{item}'")
         overrides[key.strip()] = value
-    return apply_overrides(settings, overrides)
+    return overrides
 
 
 def _read_sources(paths: Sequence[str]) -> Iterator[Any]:
@@ -237,7 +255,53 @@ def cmd_settings(args: argparse.Namespace) -> int:
     return 0
 
 
+def _parse_weights(text: str) -> dict[str, float]:
+    weights: dict[str, float] = {}
+    for item in text.split(","):
+        name, sep, value = item.partition("=")
+        try:
+            weights[name.strip()] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep:
+            raise SettingsError(f"--weights expects NAME=NUMBER,..., got '{item}'")
+    return weights
+
+
+def cmd_orient(args: argparse.Namespace) -> int:
+    from pentaslice.stages.load import load_model
+    from pentaslice.stages.orient import choose_orientation
+
+    overrides: dict[str, Any] = {}
+    if args.preset:
+        overrides["orient.preset"] = args.preset
+    if args.directions:
+        overrides["orient.directions"] = args.directions
+    if args.weights:
+        overrides["orient.weights"] = _parse_weights(args.weights)
+    overrides.update(parse_set(args.set))
+    settings = apply_overrides(Settings(), overrides)
+    mesh = load_model(_read_sources(args.inputs), settings.load, load_profile("generic-3axis")).mesh
+    result = choose_orientation(mesh, settings.orient, settings.slice.layer_height_mm)
+    shown = result.candidates if args.top <= 0 else result.candidates[: args.top]
+    if args.json:
+        data = {"best": result.best.objectives(), "input": result.input_score.objectives(),
+                "candidates": [c.objectives() for c in shown]}  # fmt: skip
+        print(json.dumps(data, indent=2))
+        return 0
+    print(f"{'rank':>4} {'direction':>26} {'score':>8} {'support mm3':>12} {'contact mm2':>12} {'height mm':>9}"
+          f" {'time s':>8} {'surface mm2':>12} {'stability':>9} {'strength':>8}")  # fmt: skip
+    rows = [("input", result.input_score), *((str(i + 1), c) for i, c in enumerate(shown))]
+    for rank, c in rows:
+        direction = ",".join(f"{x:+.3f}" for x in c.direction)
+        print(f"{rank:>5} {direction:>26} {c.score:8.4f} {c.support_volume_mm3:12.1f} {c.support_contact_mm2:12.1f}"
+              f" {c.build_height_mm:9.2f} {c.build_time_s:8.0f} {c.surface_error_mm2:12.1f} {c.stability_ratio:9.3f}"
+              f" {c.strength_penalty:8.3f}")  # fmt: skip
+    return 0
+
+
 COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
+    "orient": cmd_orient,
     "slice": cmd_slice,
     "layers": cmd_layers,
     "profiles": cmd_profiles,
