@@ -16,6 +16,7 @@ from pentaslice_contracts.profiles import PrinterProfile, builtin_profiles, load
 from pentaslice_contracts.settings import (
     GcodeSettings,
     LoadSettings,
+    OrientSettings,
     PathSettings,
     Settings,
     SliceSettings,
@@ -33,6 +34,7 @@ __all__ = [
     "JobStatus",
     "LoadSettings",
     "MeshError",
+    "OrientSettings",
     "PathSettings",
     "PentasliceError",
     "PrinterProfile",

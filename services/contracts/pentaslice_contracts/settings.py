@@ -134,7 +134,11 @@ ORIENT_OBJECTIVES = ("support", "contact", "time", "height", "surface", "stabili
 
 
 class OrientSettings(_Group):
-    """Read by ``choose_orientation``: which build direction a part is printed in."""
+    """Read by ``choose_orientation``: which build direction a part is printed in.
+
+    Used by ``pentaslice orient`` today; ``pentaslice slice`` and jobs keep the file's orientation
+    until the orient stage joins the pipeline together with supports (issue 4).
+    """
 
     preset: OrientPreset = Field(
         "min-support", description="Which objectives the choice favours; orient.weights replaces it when given."
