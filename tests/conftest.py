@@ -43,9 +43,8 @@ def wait_until(condition: Callable[[], object], timeout_s: float, what: str, int
         time.sleep(interval_s)
 
 
-def child_pids(pid: int) -> list[int]:
-    """Processes whose parent is ``pid`` (from /proc; the worker's pool processes)."""
-    children = []
+def _live_processes() -> Iterator[tuple[int, list[str]]]:
+    """(pid, the /proc stat fields after the command name) of every process that is not a zombie."""
     for entry in os.listdir("/proc"):
         if not entry.isdigit():
             continue
@@ -54,24 +53,18 @@ def child_pids(pid: int) -> list[int]:
                 fields = stat.read().rsplit(")", 1)[1].split()
         except OSError:
             continue
-        if int(fields[1]) == pid and fields[0] != "Z":
-            children.append(int(entry))
-    return children
+        if fields[0] != "Z":
+            yield int(entry), fields
+
+
+def child_pids(pid: int) -> list[int]:
+    """Processes whose parent is ``pid`` (the worker's pool processes)."""
+    return [child for child, fields in _live_processes() if int(fields[1]) == pid]
 
 
 def process_group_alive(pgid: int) -> bool:
     """True while any non-zombie process of group ``pgid`` exists."""
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            with open(f"/proc/{entry}/stat") as stat:
-                fields = stat.read().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[2]) == pgid and fields[0] != "Z":
-            return True
-    return False
+    return any(int(fields[2]) == pgid for _, fields in _live_processes())
 
 
 class WorkerProcess:
