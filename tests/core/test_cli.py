@@ -42,7 +42,7 @@ def test_slice_writes_gcode_and_report(cube_stl: Path, tmp_path: Path) -> None:
     data = json.loads(report.read_text())
     assert data["layers"] == 50
     assert data["print_time_s"] > 60 and data["filament_mm"] > 100 and data["filament_g"] > 0
-    assert set(data["stage_seconds"]) == {"ingest", "slice", "path", "gcode"}
+    assert set(data["stage_seconds"]) == {"ingest", "orient", "support", "slice", "path", "gcode"}
     assert isinstance(data["warnings"], list)
     text = out.read_text()
     assert "; pentaslice:kinematics {\"type\": \"xyz\"}" in text

@@ -135,7 +135,7 @@ def test_custom_weights_and_bad_settings() -> None:
     assert weights_for(settings) == {"height": 1.0}
     result = choose_orientation(box(30, 10, 6), settings)
     assert result.best.build_height_mm == pytest.approx(6.0)
-    for key, value in (("orient.weights", '{"supprt": 1}'), ("orient.overhang_angle_deg", "90"),
+    for key, value in (("orient.weights", '{"supprt": 1}'), ("support.overhang_angle_deg", "90"),
                        ("orient.directions", "100"), ("orient.load_direction", "[0, 0, 0]")):  # fmt: skip
         with pytest.raises(SettingsError, match=key.split(".")[1]):
             apply_overrides(Settings(), {key: value})

@@ -51,7 +51,7 @@ def test_orient_table_and_weights(t_stl: Path) -> None:
     [
         (["--weights", "supprt=1"], "unknown objective supprt"),
         (["--weights", "support"], "--weights expects"),
-        (["--set", "orient.overhang_angle_deg=95"], "overhang_angle_deg"),
+        (["--set", "support.overhang_angle_deg=95"], "overhang_angle_deg"),
         (["--preset", "strongest"], "load_direction"),
     ],
 )

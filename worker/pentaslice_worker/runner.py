@@ -29,7 +29,6 @@ Enqueue = Callable[[str, str, int], None]
 
 EventType = Literal["status", "stage", "progress", "warning"]
 ACTIVE = (JobStatus.QUEUED, JobStatus.RUNNING)
-REPORT_INPUTS = ("model", "layers", "toolpaths", "estimate")
 
 
 class JobCanceled(Exception):
@@ -198,7 +197,7 @@ class StageRunner:
         if record.report is not None and report_key is not None and self.artifacts.exists(report_key):
             report = record.report
         else:
-            stored = {name: self.artifacts.get_bytes(record.artifacts[name]) for name in REPORT_INPUTS}
+            stored = {name: self.artifacts.get_bytes(record.artifacts[name]) for name in pipeline.REPORT_INPUTS}
             report = pipeline.report_from_artifacts(stored, record.stage_seconds)
             report_key = self.artifacts.put_bytes(json.dumps(report, indent=2).encode())
         final = self.jobs.transition(

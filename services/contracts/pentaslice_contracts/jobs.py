@@ -28,7 +28,7 @@ JobMode = Literal["planar", "five-axis"]
 
 # Stage names in pipeline order per mode; the core's pipeline.py is the authority and a test keeps
 # these in step with it (the API must know them without importing the core).
-PLANAR_STAGES: tuple[str, ...] = ("ingest", "slice", "path", "gcode")
+PLANAR_STAGES: tuple[str, ...] = ("ingest", "orient", "support", "slice", "path", "gcode")
 STAGES_BY_MODE: dict[str, tuple[str, ...]] = {"planar": PLANAR_STAGES}
 
 TASK_PREFIX = "pentaslice.stage."

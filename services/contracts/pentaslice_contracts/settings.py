@@ -134,12 +134,18 @@ ORIENT_OBJECTIVES = ("support", "contact", "time", "height", "surface", "stabili
 
 
 class OrientSettings(_Group):
-    """Read by ``choose_orientation``: which build direction a part is printed in.
+    """Read by ``choose_orientation``: which build direction each part is printed in, and how the
+    parts are then placed on the bed."""
 
-    Used by ``pentaslice orient`` today; ``pentaslice slice`` and jobs keep the file's orientation
-    until the orient stage joins the pipeline together with supports (issue 4).
-    """
-
+    mode: Literal["auto", "none"] = Field(
+        "auto",
+        description="auto: choose each part's build direction by the preset; none: keep the file's orientation"
+        " (orient.rotate_deg still applies).",
+    )
+    rotate_deg: tuple[float, float, float] | None = Field(
+        None,
+        description="Turn each part by hand about X, then Y, then Z (degrees); replaces the automatic choice.",
+    )
     preset: OrientPreset = Field(
         "min-support", description="Which objectives the choice favours; orient.weights replaces it when given."
     )
@@ -150,12 +156,6 @@ class OrientSettings(_Group):
         16, ge=0, le=200, description="Largest flat faces of the convex hull whose normals are also tried."
     )
     refine: bool = Field(True, description="Refine around the best few candidates with finer steps.")
-    overhang_angle_deg: float = Field(
-        45.0,
-        ge=0.0,
-        le=89.0,
-        description="Downward faces tilted more than this from vertical need support.",
-    )
     load_direction: tuple[float, float, float] | None = Field(
         None, description="Main load direction in the input's frame; layers crossing it are penalised."
     )
@@ -181,6 +181,13 @@ class OrientSettings(_Group):
         0.15, ge=0.0, le=1.0, description="Time estimate: share of the support volume that is extruded."
     )
 
+    @field_validator("rotate_deg")
+    @classmethod
+    def _finite_rotation(cls, value: tuple[float, float, float] | None) -> tuple[float, float, float] | None:
+        if value is not None and any(not -3600.0 <= c <= 3600.0 for c in value):
+            raise ValueError("rotate_deg takes three angles between -3600 and 3600 degrees")
+        return value
+
     @field_validator("load_direction")
     @classmethod
     def _nonzero_load(cls, value: tuple[float, float, float] | None) -> tuple[float, float, float] | None:
@@ -201,6 +208,81 @@ class OrientSettings(_Group):
         return value
 
 
+SupportMode = Literal["none", "buildplate", "everywhere"]
+SupportStyle = Literal["lines", "grid", "columns", "tree"]
+
+
+class SupportSettings(_Group):
+    """Read by ``plan_supports``, and by slicing and paths for the support it planned."""
+
+    mode: SupportMode = Field(
+        "everywhere",
+        description="none: no support; buildplate: only support that stands on the bed; everywhere: also"
+        " support standing on the part.",
+    )
+    style: SupportStyle = Field(
+        "lines",
+        description="lines: zigzag lines; grid: lines both ways; columns: pillars on a lattice; tree: branches"
+        " that merge towards the bed and avoid the part.",
+    )
+    overhang_angle_deg: float = Field(
+        45.0,
+        ge=1.0,
+        le=89.0,
+        description="Downward faces tilted more than this from vertical need support (also used by orientation).",
+    )
+    bridge_max_mm: float = Field(
+        10.0,
+        ge=0.0,
+        le=100.0,
+        description="Flat spans anchored on both sides up to this length are bridged and get no support.",
+    )
+    xy_gap_mm: float = Field(0.6, ge=0.0, le=10.0, description="Horizontal gap between support and the part.")
+    z_gap_mm: float = Field(
+        0.2, ge=0.0, le=2.0, description="Vertical gap between the top of the support and the part above it."
+    )
+    line_spacing_mm: float = Field(2.5, ge=0.5, le=20.0, description="Distance between support body lines.")
+    pattern_angle_deg: float = Field(0.0, ge=-180.0, le=180.0, description="Direction of support body lines.")
+    interface_layers: int = Field(
+        2, ge=0, le=20, description="Dense layers at the top of the support, under the part."
+    )
+    interface_spacing_mm: float = Field(
+        0.6, ge=0.2, le=10.0, description="Distance between lines of the interface layers."
+    )
+    column_size_mm: float = Field(2.0, ge=0.5, le=20.0, description="Columns style: width of each square pillar.")
+    column_pitch_mm: float = Field(
+        4.0, ge=1.0, le=50.0, description="Columns style: distance between pillar centres on the lattice."
+    )
+    tree_branch_angle_deg: float = Field(
+        40.0, ge=0.0, le=75.0, description="Tree style: steepest lean of a branch from vertical."
+    )
+    tree_tip_diameter_mm: float = Field(
+        1.0, ge=0.4, le=10.0, description="Tree style: diameter of a branch where it touches the part."
+    )
+    tree_tip_spacing_mm: float = Field(
+        2.5, ge=0.5, le=20.0, description="Tree style: distance between branch tips under an overhang."
+    )
+    tree_max_diameter_mm: float = Field(
+        8.0, ge=0.5, le=50.0, description="Tree style: thickest a trunk grows as branches merge."
+    )
+    resolution_mm: float = Field(
+        0.4, ge=0.05, le=5.0, description="Spacing of the ray grid that finds where support is needed."
+    )
+
+    @model_validator(mode="after")
+    def _column_fit(self) -> SupportSettings:
+        if self.column_size_mm >= self.column_pitch_mm:
+            raise ValueError(
+                f"column_size_mm ({self.column_size_mm}) must be smaller than column_pitch_mm ({self.column_pitch_mm})"
+            )
+        if self.tree_tip_diameter_mm > self.tree_max_diameter_mm:
+            raise ValueError(
+                f"tree_tip_diameter_mm ({self.tree_tip_diameter_mm}) must not exceed tree_max_diameter_mm"
+                f" ({self.tree_max_diameter_mm})"
+            )
+        return self
+
+
 class Settings(_Group):
     """All settings, one group per stage that reads them."""
 
@@ -209,6 +291,7 @@ class Settings(_Group):
     path: PathSettings = PathSettings()
     gcode: GcodeSettings = GcodeSettings()
     orient: OrientSettings = OrientSettings()
+    support: SupportSettings = SupportSettings()
 
 
 GROUPS: dict[str, type[_Group]] = {
@@ -217,6 +300,7 @@ GROUPS: dict[str, type[_Group]] = {
     "path": PathSettings,
     "gcode": GcodeSettings,
     "orient": OrientSettings,
+    "support": SupportSettings,
 }
 
 

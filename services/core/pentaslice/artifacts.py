@@ -16,7 +16,8 @@ from numpy.typing import NDArray
 
 from pentaslice.geometry.types import Area, Island, Loop, Mesh
 from pentaslice.layers import Layer, LayerStack, SectionRepairs
-from pentaslice.stages.load import LoadedModel, MeshRepairs, PlacedPart
+from pentaslice.model import LoadedModel, LoadedParts, MeshRepairs, ModelPart, PlacedPart
+from pentaslice.supports import SupportColumns, SupportPlan, TreeBranches
 from pentaslice.toolpaths import Extrusion, LayerPlan, Move, Role, Toolpaths, Travel
 from pentaslice_contracts import InputError
 
@@ -58,29 +59,116 @@ def encode_model(model: LoadedModel) -> bytes:
 def decode_model(data: bytes) -> LoadedModel:
     meta, arrays = _unpack(data, "model")
     parts = tuple(
-        PlacedPart(p["name"], p["triangles"], tuple(p["offset_mm"]), tuple(p["size_mm"])) for p in meta["parts"]
+        PlacedPart(
+            p["name"],
+            p["triangles"],
+            tuple(p["offset_mm"]),
+            tuple(p["size_mm"]),
+            tuple(p.get("rotation_deg", (0.0, 0.0, 0.0))),
+        )
+        for p in meta["parts"]
     )
     return LoadedModel(
         Mesh(arrays["vertices"], arrays["faces"]), parts, MeshRepairs(**meta["repairs"]), tuple(meta["warnings"])
     )
 
 
+_LAYER_AREAS = ("area", "support", "support_interface")
+"""The areas of a layer, in the order their kind number in ``loop_kind`` gives."""
+
+
+def encode_parts(loaded: LoadedParts) -> bytes:
+    meta = {
+        "kind": "parts",
+        "parts": [
+            {
+                "name": p.name,
+                "repairs": asdict(p.repairs),
+                "warnings": list(p.warnings),
+                "vertices": len(p.mesh.vertices),
+            }
+            for p in loaded.parts
+        ],
+    }
+    vertices = np.vstack([p.mesh.vertices for p in loaded.parts]) if loaded.parts else np.zeros((0, 3))
+    faces = np.vstack([p.mesh.faces for p in loaded.parts]) if loaded.parts else np.zeros((0, 3), np.int64)
+    face_counts = np.array([len(p.mesh.faces) for p in loaded.parts], dtype=np.int64)
+    return _pack(meta, vertices=vertices, faces=faces, face_counts=face_counts)
+
+
+def decode_parts(data: bytes) -> LoadedParts:
+    meta, a = _unpack(data, "parts")
+    parts = []
+    v_start = f_start = 0
+    for entry, face_count in zip(meta["parts"], a["face_counts"], strict=True):
+        v_end, f_end = v_start + int(entry["vertices"]), f_start + int(face_count)
+        mesh = Mesh(a["vertices"][v_start:v_end], a["faces"][f_start:f_end])
+        parts.append(ModelPart(entry["name"], mesh, MeshRepairs(**entry["repairs"]), tuple(entry["warnings"])))
+        v_start, f_start = v_end, f_end
+    return LoadedParts(tuple(parts))
+
+
+def encode_supports(plan: SupportPlan) -> bytes:
+    c, t = plan.columns, plan.tree
+    meta = {
+        "kind": "supports",
+        "style": plan.style,
+        "cell_mm": c.cell_mm,
+        "volume_mm3": plan.volume_mm3,
+        "contact_mm2": plan.contact_mm2,
+        "bridged_mm2": plan.bridged_mm2,
+        "warnings": list(plan.warnings),
+    }
+    return _pack(
+        meta,
+        origin_xy=c.origin_xy,
+        ix=c.ix,
+        iy=c.iy,
+        bottom_mm=c.bottom_mm,
+        top_mm=c.top_mm,
+        on_bed=c.on_bed,
+        upper=t.upper,
+        lower=t.lower,
+        upper_radius_mm=t.upper_radius_mm,
+        lower_radius_mm=t.lower_radius_mm,
+    )
+
+
+def decode_supports(data: bytes) -> SupportPlan:
+    meta, a = _unpack(data, "supports")
+    columns = SupportColumns(
+        a["origin_xy"], meta["cell_mm"], a["ix"], a["iy"], a["bottom_mm"], a["top_mm"], a["on_bed"]
+    )
+    tree = TreeBranches(a["upper"], a["lower"], a["upper_radius_mm"], a["lower_radius_mm"])
+    return SupportPlan(
+        meta["style"],
+        columns,
+        tree,
+        meta["volume_mm3"],
+        meta["contact_mm2"],
+        meta["bridged_mm2"],
+        tuple(meta["warnings"]),
+    )
+
+
 def encode_layers(stack: LayerStack) -> bytes:
     loops = [
-        (layer.index, i, loop)
+        (layer.index, kind, i, loop)
         for layer in stack.layers
-        for i, isl in enumerate(layer.area.islands)
+        for kind, name in enumerate(_LAYER_AREAS)
+        for i, isl in enumerate(getattr(layer, name).islands)
         for loop in isl.loops
     ]
-    sizes = np.array([len(loop.points) for _, _, loop in loops], dtype=np.int64)
-    points = np.vstack([loop.points for _, _, loop in loops]) if loops else np.zeros((0, 2))
-    first_of_island = np.array([k == 0 or loops[k - 1][:2] != loops[k][:2] for k in range(len(loops))], dtype=bool)
+    sizes = np.array([len(loop.points) for *_, loop in loops], dtype=np.int64)
+    points = np.vstack([loop.points for *_, loop in loops]) if loops else np.zeros((0, 2))
+    first_of_island = np.array([k == 0 or loops[k - 1][:3] != loops[k][:3] for k in range(len(loops))], dtype=bool)
     meta = {"kind": "layers", "repairs": asdict(stack.repairs), "warnings": list(stack.warnings)}
     return _pack(
         meta,
         z_mm=np.array([layer.z_mm for layer in stack.layers]),
         height_mm=np.array([layer.height_mm for layer in stack.layers]),
         loop_layer=np.array([k[0] for k in loops], dtype=np.int64),
+        loop_kind=np.array([k[1] for k in loops], dtype=np.int64),
         loop_sizes=sizes,
         loop_starts_island=first_of_island,
         points=points,
@@ -90,22 +178,22 @@ def encode_layers(stack: LayerStack) -> bytes:
 def decode_layers(data: bytes) -> LayerStack:
     meta, a = _unpack(data, "layers")
     pieces = np.split(a["points"], np.cumsum(a["loop_sizes"])[:-1]) if len(a["loop_sizes"]) else []
-    islands: list[list[Island]] = [[] for _ in a["z_mm"]]
+    islands: list[list[list[Island]]] = [[[] for _ in _LAYER_AREAS] for _ in a["z_mm"]]
     current: list[Loop] = []
-    current_layer = -1
+    owner = (-1, 0)
 
     def flush() -> None:
         if current:
-            islands[current_layer].append(Island(current[0], tuple(current[1:])))
+            islands[owner[0]][owner[1]].append(Island(current[0], tuple(current[1:])))
 
-    for layer, starts, pts in zip(a["loop_layer"], a["loop_starts_island"], pieces, strict=True):
+    for layer, kind, starts, pts in zip(a["loop_layer"], a["loop_kind"], a["loop_starts_island"], pieces, strict=True):
         if starts:
             flush()
-            current, current_layer = [], int(layer)
+            current, owner = [], (int(layer), int(kind))
         current.append(Loop(pts))
     flush()
     layers = tuple(
-        Layer(i, float(z), float(h), Area(tuple(islands[i])))
+        Layer(i, float(z), float(h), *(Area(tuple(areas)) for areas in islands[i]))
         for i, (z, h) in enumerate(zip(a["z_mm"], a["height_mm"], strict=True))
     )
     return LayerStack(layers, SectionRepairs(**meta["repairs"]), tuple(meta["warnings"]))

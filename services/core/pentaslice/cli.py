@@ -47,7 +47,48 @@ def _settings_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one setting")
     p.add_argument("--scale", type=float, help="uniform scale (same as --set load.scale_ratio=S)")
     p.add_argument("--units", choices=["mm", "in", "m"], help="unit the input files are written in")
+    p.add_argument(
+        "--orient",
+        metavar="MODE",
+        help="auto (choose each part's build direction), none (keep the file's), or an orient preset:"
+        " min-support, fastest, best-surface, strongest",
+    )
+    p.add_argument("--rotate", metavar="RX,RY,RZ", help="turn each part by hand (degrees about X, then Y, then Z)")
+    p.add_argument(
+        "--supports", choices=["none", "buildplate", "everywhere"], help="where support is generated (support.mode)"
+    )
+    p.add_argument(
+        "--support-style", choices=["lines", "grid", "columns", "tree"], help="support body pattern (support.style)"
+    )
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+
+
+_ORIENT_PRESETS = ("min-support", "fastest", "best-surface", "strongest")
+
+
+def _orient_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    overrides: dict[str, Any] = {}
+    orient = getattr(args, "orient", None)
+    if orient in ("auto", "none"):
+        overrides["orient.mode"] = orient
+    elif orient in _ORIENT_PRESETS:
+        overrides.update({"orient.mode": "auto", "orient.preset": orient})
+    elif orient is not None:
+        raise SettingsError(f"--orient takes auto, none or a preset ({', '.join(_ORIENT_PRESETS)}), got '{orient}'")
+    rotate = getattr(args, "rotate", None)
+    if rotate is not None:
+        try:
+            angles = [float(part) for part in rotate.split(",")]
+        except ValueError:
+            angles = []
+        if len(angles) != 3:
+            raise SettingsError(f"--rotate expects three angles in degrees, RX,RY,RZ (like 90,0,45), got '{rotate}'")
+        overrides["orient.rotate_deg"] = angles
+    if getattr(args, "supports", None):
+        overrides["support.mode"] = args.supports
+    if getattr(args, "support_style", None):
+        overrides["support.style"] = args.support_style
+    return overrides
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -104,7 +145,7 @@ def _read_json(path: str) -> dict[str, Any]:
 
 
 def resolve_settings(args: argparse.Namespace) -> Settings:
-    """Defaults, then the preset, then the settings file, then --scale/--units, then --set."""
+    """Defaults, then the preset, then the settings file, then the other flags, then --set."""
     settings = Settings()
     if args.preset:
         settings = apply_overrides(settings, preset(args.preset))
@@ -115,6 +156,7 @@ def resolve_settings(args: argparse.Namespace) -> Settings:
         overrides["load.scale_ratio"] = args.scale
     if args.units:
         overrides["load.units"] = args.units
+    overrides.update(_orient_overrides(args))
     overrides.update(parse_set(args.set))
     return apply_overrides(settings, overrides)
 
@@ -282,7 +324,9 @@ def cmd_orient(args: argparse.Namespace) -> int:
     overrides.update(parse_set(args.set))
     settings = apply_overrides(Settings(), overrides)
     mesh = load_model(_read_sources(args.inputs), settings.load, load_profile("generic-3axis")).mesh
-    result = choose_orientation(mesh, settings.orient, settings.slice.layer_height_mm)
+    result = choose_orientation(
+        mesh, settings.orient, settings.slice.layer_height_mm, settings.support.overhang_angle_deg
+    )
     shown = result.candidates if args.top <= 0 else result.candidates[: args.top]
     if args.json:
         data = {"best": result.best.objectives(), "input": result.input_score.objectives(),

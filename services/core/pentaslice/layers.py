@@ -11,13 +11,17 @@ from pentaslice.geometry.types import Area
 class Layer:
     """One layer: the region to fill between ``z_mm - height_mm`` and ``z_mm``.
 
-    index: 0-based; z_mm: top of the layer (the nozzle height while printing it).
+    index: 0-based; z_mm: top of the layer (the nozzle height while printing it). area: the part.
+    support: the support body printed in this layer; support_interface: the dense support layers
+    right under the part. Neither overlaps ``area`` (they keep the support's XY gap from it).
     """
 
     index: int
     z_mm: float
     height_mm: float
     area: Area
+    support: Area = Area()
+    support_interface: Area = Area()
 
     @property
     def bottom_mm(self) -> float:

@@ -1,4 +1,4 @@
-"""The only place where the stage order is written: ingest -> slice -> path -> gcode.
+"""The only place where the stage order is written: ingest -> orient -> support -> slice -> path -> gcode.
 
 Stages run in one process (``slice_model``, the CLI) or one at a time from artifacts
 (``run_stage``, the worker): both walk the same table, so the order cannot drift apart.
@@ -12,14 +12,19 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from pentaslice import __version__, artifacts
 from pentaslice.geometry.tolerance import DEFAULT_TOLERANCE, Tolerance
 from pentaslice.layers import LayerStack
 from pentaslice.stages.gcode import GcodeProgram, write_gcode
-from pentaslice.stages.load import LoadedModel, ModelSource, load_model
+from pentaslice.stages.load import LoadedModel, ModelSource, load_parts
+from pentaslice.stages.orient import orient_parts
 from pentaslice.stages.paths import plan_paths
 from pentaslice.stages.slicing import slice_layers
-from pentaslice.toolpaths import Toolpaths
+from pentaslice.stages.supports import plan_supports
+from pentaslice.supports import SupportPlan
+from pentaslice.toolpaths import Extrusion, Role, Toolpaths, bead_area_mm2
 from pentaslice_contracts import PrinterProfile, Settings, SettingsError
 
 StageProgress = Callable[[str, float], None]
@@ -45,29 +50,54 @@ class Stage:
 
 
 def _ingest(job: Job, values: Mapping[str, Any], progress: Progress | None) -> dict[str, Any]:
-    return {"model": load_model(values["sources"], job.settings.load, job.profile, job.tol)}
+    return {"parts": load_parts(values["sources"], job.settings.load, job.tol)}
+
+
+def _orient(job: Job, values: Mapping[str, Any], progress: Progress | None) -> dict[str, Any]:
+    s = job.settings
+    oriented = orient_parts(
+        values["parts"],
+        s.orient,
+        s.load.arrange_spacing_mm,
+        job.profile,
+        s.slice.layer_height_mm,
+        s.support.overhang_angle_deg,
+        supported=s.support.mode != "none",
+    )
+    return {"model": oriented.model, "orientation": list(oriented.orientation)}
+
+
+def _support(job: Job, values: Mapping[str, Any], progress: Progress | None) -> dict[str, Any]:
+    return {"supports": plan_supports(values["model"].mesh, job.settings.support, job.settings.slice.layer_height_mm)}
 
 
 def _slice(job: Job, values: Mapping[str, Any], progress: Progress | None) -> dict[str, Any]:
-    return {"layers": slice_layers(values["model"].mesh, job.settings.slice, job.tol, progress)}
+    s = job.settings
+    stack = slice_layers(values["model"].mesh, s.slice, job.tol, progress, values["supports"], s.support)
+    return {"layers": stack}
 
 
 def _path(job: Job, values: Mapping[str, Any], progress: Progress | None) -> dict[str, Any]:
-    return {"toolpaths": plan_paths(values["layers"], job.settings.path, job.tol, progress)}
+    return {"toolpaths": plan_paths(values["layers"], job.settings.path, job.tol, progress, job.settings.support)}
 
 
 def _gcode(job: Job, values: Mapping[str, Any], progress: Progress | None) -> dict[str, Any]:
     header = settings_header(job.settings, job.profile)
-    return {"gcode": write_gcode(values["toolpaths"], job.settings.gcode, job.profile, header, progress)}
+    program = write_gcode(values["toolpaths"], job.settings.gcode, job.profile, header, progress)
+    return {"gcode": program, "estimate": _estimate_dict(program, _support_filament_mm(values["toolpaths"], job))}
 
 
 PLANAR_STAGES: tuple[Stage, ...] = (
-    Stage("ingest", ("sources",), ("model",), _ingest),
-    Stage("slice", ("model",), ("layers",), _slice),
+    Stage("ingest", ("sources",), ("parts",), _ingest),
+    Stage("orient", ("parts",), ("model", "orientation"), _orient),
+    Stage("support", ("model",), ("supports",), _support),
+    Stage("slice", ("model", "supports"), ("layers",), _slice),
     Stage("path", ("layers",), ("toolpaths",), _path),
-    Stage("gcode", ("toolpaths",), ("gcode",), _gcode),
+    Stage("gcode", ("toolpaths",), ("gcode", "estimate"), _gcode),
 )
 MODES: dict[str, tuple[Stage, ...]] = {"planar": PLANAR_STAGES}
+REPORT_INPUTS = ("model", "orientation", "supports", "layers", "toolpaths", "estimate")
+"""The stored artifacts the job report is built from."""
 
 
 def stages_for(mode: str) -> tuple[Stage, ...]:
@@ -105,6 +135,8 @@ def _run_in_process(
         values.update(stage.run(job, values, report))
         if stage.name == "ingest":
             values.pop("sources")  # the file bytes are not needed past loading
+        if stage.name == "orient":
+            values.pop("parts")
         seconds[stage.name] = round(time.perf_counter() - start, 4)
         if progress is not None:
             progress(stage.name, 1.0)
@@ -124,7 +156,7 @@ def slice_to_layers(
     keeps a reference to it past loading, so the file bytes go as soon as the model is loaded.
     """
     values: dict[str, Any] = {"sources": sources}
-    stages = [s for s in PLANAR_STAGES if s.name in ("ingest", "slice")]
+    stages = [s for s in PLANAR_STAGES if s.name in ("ingest", "orient", "support", "slice")]
     seconds = _run_in_process(stages, Job(settings, profile, tol), values, progress)
     return LayersResult(values["model"], values["layers"], seconds)
 
@@ -139,21 +171,33 @@ def slice_model(
     """The whole planar pipeline in this process, from model files to G-code and a report (``sources`` as above)."""
     values: dict[str, Any] = {"sources": sources}
     seconds = _run_in_process(PLANAR_STAGES, Job(settings, profile, tol), values, progress)
-    report = build_report(values["model"], values["layers"], values["toolpaths"], values["gcode"], seconds)
+    report = _report(values, values["estimate"], seconds)
     return SliceResult(values["model"], values["layers"], values["toolpaths"], values["gcode"], report)
 
 
 # Artifact codecs: how each stage value is stored between processes.
+def _encode_json(value: Any) -> bytes:
+    return json.dumps(value).encode()
+
+
 _ENCODE: dict[str, Callable[[Any], bytes]] = {
+    "parts": artifacts.encode_parts,
     "model": artifacts.encode_model,
+    "orientation": _encode_json,
+    "supports": artifacts.encode_supports,
     "layers": artifacts.encode_layers,
     "toolpaths": artifacts.encode_toolpaths,
     "gcode": lambda program: program.text.encode(),
+    "estimate": _encode_json,
 }
 _DECODE: dict[str, Callable[[bytes], Any]] = {
+    "parts": artifacts.decode_parts,
     "model": artifacts.decode_model,
+    "orientation": json.loads,
+    "supports": artifacts.decode_supports,
     "layers": artifacts.decode_layers,
     "toolpaths": artifacts.decode_toolpaths,
+    "estimate": json.loads,
 }
 
 
@@ -165,20 +209,13 @@ def run_stage(
     for name in stage.inputs:
         values[name] = [ModelSource(source_name, inputs[name])] if name == "sources" else _DECODE[name](inputs[name])
     outputs = stage.run(job, values, progress)
-    encoded = {name: _ENCODE[name](value) for name, value in outputs.items()}
-    if "gcode" in outputs:
-        # the estimate travels with the G-code: the report is built from it and earlier artifacts
-        encoded["estimate"] = json.dumps(_estimate_dict(outputs["gcode"])).encode()
-    return encoded
+    return {name: _ENCODE[name](value) for name, value in outputs.items()}
 
 
 def report_from_artifacts(artifact_bytes: Mapping[str, bytes], stage_seconds: Mapping[str, float]) -> dict[str, Any]:
-    """The job report, from the stored model, layers, toolpaths and G-code estimate."""
-    model = artifacts.decode_model(artifact_bytes["model"])
-    stack = artifacts.decode_layers(artifact_bytes["layers"])
-    toolpaths = artifacts.decode_toolpaths(artifact_bytes["toolpaths"])
-    estimate = json.loads(artifact_bytes["estimate"])
-    return _report(model, stack, toolpaths, estimate, dict(stage_seconds))
+    """The job report, from the stored artifacts named in ``REPORT_INPUTS``."""
+    values = {name: _DECODE[name](artifact_bytes[name]) for name in REPORT_INPUTS}
+    return _report(values, values["estimate"], dict(stage_seconds))
 
 
 def settings_header(settings: Settings, profile: PrinterProfile) -> dict[str, object]:
@@ -189,35 +226,61 @@ def settings_header(settings: Settings, profile: PrinterProfile) -> dict[str, ob
     return header
 
 
-def _estimate_dict(gcode: GcodeProgram) -> dict[str, Any]:
+def _support_filament_mm(toolpaths: Toolpaths, job: Job) -> float:
+    """Filament the support extrusions take, as the G-code writer meters it (bead volume / filament area)."""
+    volume = sum(
+        move.length_mm * bead_area_mm2(move.width_mm, move.height_mm)
+        for plan in toolpaths.layers
+        for move in plan.moves
+        if isinstance(move, Extrusion) and move.role in (Role.SUPPORT, Role.SUPPORT_INTERFACE)
+    )
+    filament_area = float(np.pi) * (job.profile.filament_diameter_mm / 2.0) ** 2
+    return volume * job.settings.gcode.extrusion_multiplier_ratio / filament_area
+
+
+def _estimate_dict(gcode: GcodeProgram, support_filament_mm: float) -> dict[str, Any]:
     est = gcode.estimate
     return {
         "print_time_s": round(est.print_time_s, 1),
         "filament_mm": round(est.filament_mm, 1),
         "filament_mm3": round(est.filament_mm3, 1),
         "filament_g": round(est.filament_g, 2),
+        "support_filament_mm": round(support_filament_mm, 1),
         "gcode_lines": gcode.lines,
     }
 
 
-def build_report(
-    model: LoadedModel, stack: LayerStack, toolpaths: Toolpaths, gcode: GcodeProgram, stage_seconds: dict[str, float]
-) -> dict[str, Any]:
-    return _report(model, stack, toolpaths, _estimate_dict(gcode), stage_seconds)
-
-
-def _report(
-    model: LoadedModel, stack: LayerStack, toolpaths: Toolpaths, estimate: Mapping[str, Any], seconds: dict[str, float]
-) -> dict[str, Any]:
+def _report(values: Mapping[str, Any], estimate: Mapping[str, Any], seconds: dict[str, float]) -> dict[str, Any]:
+    model: LoadedModel = values["model"]
+    stack: LayerStack = values["layers"]
+    toolpaths: Toolpaths = values["toolpaths"]
+    plan: SupportPlan = values["supports"]
     repairs = stack.repairs
     return {
         "pentaslice_version": __version__,
         "layers": len(stack.layers),
         "height_mm": round(stack.height_mm, 4),
         **estimate,
+        "support_volume_mm3": round(plan.volume_mm3, 1),
+        "support_contact_mm2": round(plan.contact_mm2, 1),
+        "supports": {
+            "style": plan.style,
+            "volume_mm3": round(plan.volume_mm3, 1),
+            "contact_mm2": round(plan.contact_mm2, 1),
+            "bridged_mm2": round(plan.bridged_mm2, 1),
+            "columns": len(plan.columns),
+            "branches": len(plan.tree),
+        },
+        "orientation": values["orientation"],
         "stage_seconds": seconds,
         "parts": [
-            {"name": p.name, "triangles": p.triangles, "offset_mm": p.offset_mm, "size_mm": p.size_mm}
+            {
+                "name": p.name,
+                "triangles": p.triangles,
+                "offset_mm": p.offset_mm,
+                "size_mm": p.size_mm,
+                "rotation_deg": p.rotation_deg,
+            }
             for p in model.parts
         ],
         "mesh_repairs": model.repairs.summary(),
@@ -228,5 +291,5 @@ def _report(
             "widest_gap_mm": round(repairs.widest_gap_mm, 3),
             "layers_repaired": repairs.layers_repaired,
         },
-        "warnings": [*model.warnings, *stack.warnings, *toolpaths.warnings],
+        "warnings": [*model.warnings, *plan.warnings, *stack.warnings, *toolpaths.warnings],
     }

@@ -16,8 +16,8 @@ from scipy.spatial import cKDTree
 
 from pentaslice.geometry.tolerance import Tolerance
 from pentaslice.geometry.types import FloatArray, IntArray, Mesh
+from pentaslice.model import MeshRepairs
 from pentaslice.stages.load.arrays import chunks, group_rows, number_by_first
-from pentaslice.stages.load.model import MeshRepairs
 from pentaslice.stages.load.readers import RawMesh
 from pentaslice.stages.load.winding import EdgeTopology, edge_topology, orient_bodies
 from pentaslice_contracts.errors import MeshError

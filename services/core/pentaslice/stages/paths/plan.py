@@ -1,4 +1,4 @@
-"""``plan_paths``: walls, gap fill, skins and infill per island, ordered, with travels."""
+"""``plan_paths``: walls, gap fill, skins and infill per island, and support, ordered, with travels."""
 
 from __future__ import annotations
 
@@ -17,9 +17,10 @@ from pentaslice.stages.paths.ordering import Piece, order_pieces
 from pentaslice.stages.paths.sections import area_section, parts, rings
 from pentaslice.stages.paths.skins import SparseMask, sparse_masks
 from pentaslice.stages.paths.spacing import line_spacing_mm
+from pentaslice.stages.paths.support import order_support, plan_support
 from pentaslice.stages.paths.tally import ThinTally
 from pentaslice.toolpaths import LayerPlan, Role, Toolpaths
-from pentaslice_contracts.settings import PathSettings
+from pentaslice_contracts.settings import PathSettings, SupportSettings
 
 MASK_SIMPLIFY_MM = 0.025
 """Which layers cover which does not need 5 um contours; coarser ones make the window booleans
@@ -124,15 +125,26 @@ def _order_layer(
 
 
 def _plan_layer(
-    layer: Layer, section: mf.CrossSection, mask: SparseMask, first: bool, position: FloatArray | None, s: PathSettings
+    layer: Layer,
+    section: mf.CrossSection,
+    mask: SparseMask,
+    first: bool,
+    position: FloatArray | None,
+    s: PathSettings,
+    support: SupportSettings | None,
+    simplify_mm: float,
 ) -> tuple[LayerPlan, FloatArray | None, int]:
+    """One layer: its support first, then the part's islands (see ``plan_paths``)."""
     width = s.first_layer_line_width_mm if first else s.line_width_mm
     spacing = line_spacing_mm(width, layer.height_mm)
     islands = [plan_island(part, mask, width, spacing, s) for part in parts(section)]
     skin, infill = _fill_pieces(islands, layer.index, width, spacing, s)
-    ordered, _ = _order_layer(islands, skin, infill, position, s)
-    frame = LayerFrame(layer.z_mm, layer.height_mm, outline_edges(rings(section)))
-    moves, end = layer_moves(ordered, frame, position, s)
+    held = plan_support(layer, width, s, support, simplify_mm)
+    under, here = order_support(held, position)
+    ordered, _ = _order_layer(islands, skin, infill, here, s)
+    # support outlines count as walls too: a travel across them retracts like one across the part
+    frame = LayerFrame(layer.z_mm, layer.height_mm, outline_edges(rings(section) + list(held.outline)))
+    moves, end = layer_moves(under + ordered, frame, position, s)
     plan = LayerPlan(layer.index, layer.z_mm, layer.height_mm, moves)
     return plan, end, sum(i.thin_regions for i in islands)
 
@@ -142,11 +154,16 @@ def plan_paths(
     settings: PathSettings,
     tol: Tolerance = DEFAULT_TOLERANCE,
     progress: Callable[[float], None] | None = None,
+    support: SupportSettings | None = None,
 ) -> Toolpaths:
     """Ordered extrusions and travels for every layer of ``stack``.
 
     Per island: ``wall_count`` walls, gap fill where no wall fits, solid skin where the layer is
     not covered by ``top_layers`` above or ``bottom_layers`` below, sparse infill elsewhere.
+    With ``support`` (and its mode not ``none``), each layer's ``support`` and ``support_interface``
+    areas are printed in ``support.style`` (see ``support.py``) before the part's islands: each
+    layer ends on the part, and leaves it for the support only at the layer change, when the nozzle
+    moves anyway. Without ``support`` the support areas are ignored.
     ``progress`` is called with the fraction of layers done (0..1].
     """
     sections = [area_section(layer.area, tol.simplify_mm) for layer in stack.layers]
@@ -156,7 +173,9 @@ def plan_paths(
     plans: list[LayerPlan] = []
     position: FloatArray | None = None
     for n, layer in enumerate(stack.layers):
-        plan, position, thin = _plan_layer(layer, sections[n], masks[n], n == 0, position, settings)
+        plan, position, thin = _plan_layer(
+            layer, sections[n], masks[n], n == 0, position, settings, support, tol.simplify_mm
+        )
         plans.append(plan)
         tally.add(layer.index, thin, settings.first_layer_line_width_mm if n == 0 else settings.line_width_mm)
         if progress is not None:

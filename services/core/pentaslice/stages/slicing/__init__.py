@@ -9,12 +9,14 @@ import numpy as np
 
 from pentaslice.geometry.polygons import from_cross_section, rings_to_cross_section
 from pentaslice.geometry.tolerance import DEFAULT_TOLERANCE, Tolerance
-from pentaslice.geometry.types import FloatArray, Mesh
+from pentaslice.geometry.types import Area, FloatArray, Mesh
 from pentaslice.layers import Layer, LayerStack, SectionRepairs
 from pentaslice.stages.slicing.heights import layer_tops
 from pentaslice.stages.slicing.repair import close_chains
 from pentaslice.stages.slicing.sections import Chains, clear_planes, link_sections
-from pentaslice_contracts import MeshError, SliceSettings
+from pentaslice.stages.slicing.supports import support_areas
+from pentaslice.supports import SupportPlan
+from pentaslice_contracts import MeshError, SliceSettings, SupportSettings
 
 __all__ = ["slice_layers"]
 
@@ -77,13 +79,19 @@ def _combine(low: mf.CrossSection, high: mf.CrossSection, mode: str) -> mf.Cross
 
 
 def slice_layers(
-    mesh: Mesh, settings: SliceSettings, tol: Tolerance = DEFAULT_TOLERANCE, progress: Progress | None = None
+    mesh: Mesh,
+    settings: SliceSettings,
+    tol: Tolerance = DEFAULT_TOLERANCE,
+    progress: Progress | None = None,
+    supports: SupportPlan | None = None,
+    support_settings: SupportSettings | None = None,
 ) -> LayerStack:
-    """Slice ``mesh`` (mm, resting on z = 0) into layers.
+    """Slice ``mesh`` (mm, resting on z = 0) into layers, with the support of ``supports`` if given.
 
     The contour of each layer is the section at mid-layer (``contour_mode='mid'``), or the
     intersection (``inside``) or union (``outside``) of the sections at its bottom and top.
     Open and non-manifold meshes are repaired section by section; the stack reports how.
+    Support is cut at the same layers, kept ``support_settings.xy_gap_mm`` away from the part.
     """
     if len(mesh.faces) == 0:
         raise MeshError("the model has no triangles to slice")
@@ -95,13 +103,18 @@ def slice_layers(
     unique, inverse = np.unique(planes, return_inverse=True)
     chains = link_sections(mesh, unique)
     sections, repairs, _ = _plane_sections(chains, len(unique), settings, tol, progress)
-    layers = []
-    previous = 0.0
-    for i, (lo, hi) in enumerate(pairs):
-        section = _combine(sections[inverse[lo]], sections[inverse[hi]], settings.contour_mode)
-        top = float(tops[i])
-        layers.append(Layer(i, top, top - previous, from_cross_section(section, tol.min_area_mm2)))
-        previous = top
+    layer_sections = [
+        _combine(sections[inverse[lo]], sections[inverse[hi]], settings.contour_mode) for lo, hi in pairs
+    ]
+    heights = np.diff(np.r_[0.0, tops])
+    if supports is not None and not supports.empty:
+        support = support_areas(supports, tops, heights, layer_sections, support_settings or SupportSettings(), tol)
+    else:
+        support = [(Area(), Area()) for _ in tops]
+    layers = [
+        Layer(i, float(tops[i]), float(heights[i]), from_cross_section(section, tol.min_area_mm2), *support[i])
+        for i, section in enumerate(layer_sections)
+    ]
     warnings = []
     if repairs.wide_gaps:
         warnings.append(

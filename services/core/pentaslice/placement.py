@@ -7,13 +7,68 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pentaslice.geometry.types import FloatArray
+from pentaslice.geometry.types import FloatArray, Mesh
+from pentaslice.model import LoadedModel, MeshRepairs, ModelPart, PlacedPart
 from pentaslice_contracts.errors import MeshError
 from pentaslice_contracts.profiles import PrinterProfile
 
 _FIT_SLACK_MM = 1e-6
 """A part exactly as wide as the bed fits; float noise beyond that is not an overflow."""
 _AXES = (("X", "wider"), ("Y", "deeper"), ("Z", "taller"))
+_TOO_LARGE_HINT = "scale it down with load.scale_ratio or choose a larger printer"
+
+
+def place_parts(
+    parts: Sequence[ModelPart],
+    spacing_mm: float,
+    profile: PrinterProfile,
+    rotations_deg: Sequence[tuple[float, float, float]] | None = None,
+) -> LoadedModel:
+    """Put every part (already turned as it will print) on the bed, z = 0, side by side, centred.
+
+    Raises MeshError when a part, or the arrangement of all of them, exceeds the build volume.
+    ``rotations_deg`` only records how each part was turned, for the report.
+    """
+    if not parts:
+        raise MeshError("no input model given")
+    turns = list(rotations_deg) if rotations_deg is not None else [(0.0, 0.0, 0.0)] * len(parts)
+    for part in parts:
+        size = part.mesh.bounds[1] - part.mesh.bounds[0]
+        check_build_volume(f"{part.name} is", size, profile, _TOO_LARGE_HINT)
+    arrangement = arrange_parts([part.mesh.bounds for part in parts], spacing_mm, profile)
+    mesh = _join([part.mesh for part in parts], arrangement.offsets)
+    if len(parts) > 1:
+        size = mesh.bounds[1] - mesh.bounds[0]
+        subject = f"the {len(parts)} parts arranged on the bed take"
+        check_build_volume(subject, size, profile, "slice fewer of them at once")
+    placed = tuple(
+        PlacedPart(
+            name=part.name,
+            triangles=len(part.mesh.faces),
+            offset_mm=_triple(offset),
+            size_mm=_triple(part.mesh.bounds[1] - part.mesh.bounds[0]),
+            rotation_deg=turn,
+        )
+        for part, offset, turn in zip(parts, arrangement.offsets, turns, strict=True)
+    )
+    warnings = [warning for part in parts for warning in part.warnings]
+    if arrangement.rows > 1:
+        warnings.append(f"The {len(parts)} parts do not fit in one row, so they are packed in {arrangement.rows} rows.")
+    repairs = sum((part.repairs for part in parts), MeshRepairs())
+    return LoadedModel(mesh=mesh, parts=placed, repairs=repairs, warnings=tuple(warnings))
+
+
+def _join(meshes: Sequence[Mesh], offsets: FloatArray) -> Mesh:
+    if len(meshes) == 1:
+        return meshes[0].translated(offsets[0])
+    starts = np.cumsum([0] + [len(mesh.vertices) for mesh in meshes[:-1]])
+    vertices = np.concatenate([mesh.vertices + offset for mesh, offset in zip(meshes, offsets, strict=True)])
+    faces = np.concatenate([mesh.faces + start for mesh, start in zip(meshes, starts, strict=True)])
+    return Mesh(vertices, faces)
+
+
+def _triple(values: FloatArray) -> tuple[float, float, float]:
+    return (float(values[0]), float(values[1]), float(values[2]))
 
 
 @dataclass(frozen=True)

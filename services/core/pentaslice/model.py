@@ -1,4 +1,4 @@
-"""The values ``load_model`` takes and returns."""
+"""The values loading, orienting and placing parts take and return."""
 
 from __future__ import annotations
 
@@ -72,14 +72,16 @@ def _count(number: int, singular: str, plural: str | None = None) -> str:
 class PlacedPart:
     """Where one input part went on the bed.
 
-    offset_mm: translation added to the part's coordinates (after unit conversion and scaling);
-    size_mm: its bounding-box size.
+    offset_mm: translation added to the part's coordinates (after unit conversion, scaling and
+    rotation); size_mm: its bounding-box size as printed; rotation_deg: the turn applied first, about
+    the part's bounding-box centre, as angles about X, then Y, then Z (extrinsic), in degrees.
     """
 
     name: str
     triangles: int
     offset_mm: tuple[float, float, float]
     size_mm: tuple[float, float, float]
+    rotation_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -90,3 +92,20 @@ class LoadedModel:
     parts: tuple[PlacedPart, ...]
     repairs: MeshRepairs
     warnings: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class ModelPart:
+    """One input part after reading and repair, in its file's own orientation, not yet placed."""
+
+    name: str
+    mesh: Mesh
+    repairs: MeshRepairs
+    warnings: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class LoadedParts:
+    """The output of ``load_parts``: every part, in input order."""
+
+    parts: tuple[ModelPart, ...]

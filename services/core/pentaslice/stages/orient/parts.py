@@ -1,0 +1,120 @@
+"""``orient_parts``: turn every loaded part to its build direction, then place them all on the bed."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.spatial import ConvexHull, QhullError
+from scipy.spatial.transform import Rotation
+
+from pentaslice.geometry.types import FloatArray, Mesh
+from pentaslice.model import LoadedModel, LoadedParts, ModelPart
+from pentaslice.placement import place_parts
+from pentaslice.stages.orient.stage import choose_orientation
+from pentaslice_contracts.errors import MeshError
+from pentaslice_contracts.profiles import PrinterProfile
+from pentaslice_contracts.settings import OrientSettings
+
+_BED_CONTACT_MM = 0.05
+"""Vertices this close to the lowest point count as touching the bed."""
+
+
+@dataclass(frozen=True)
+class OrientedModel:
+    """The placed model and, per part, how it was turned (JSON-ready, for the report)."""
+
+    model: LoadedModel
+    orientation: tuple[dict[str, Any], ...]
+
+
+def orient_parts(
+    loaded: LoadedParts,
+    settings: OrientSettings,
+    spacing_mm: float,
+    profile: PrinterProfile,
+    layer_height_mm: float,
+    overhang_angle_deg: float,
+    supported: bool,
+) -> OrientedModel:
+    """Turn each part (by hand with ``rotate_deg``, automatically in mode ``auto``, or not at all),
+    then arrange them on the bed.
+
+    ``supported`` says whether support will be generated: without it, a part left standing on a
+    point or an edge (its centre of mass not over its bed contact) is refused with a MeshError.
+    """
+    turned: list[ModelPart] = []
+    turns: list[tuple[float, float, float]] = []
+    report: list[dict[str, Any]] = []
+    for part in loaded.parts:
+        rotation, entry = _rotation(part, settings, layer_height_mm, overhang_angle_deg)
+        mesh = _rotated(part.mesh, rotation)
+        if not supported and not _stands(mesh):
+            raise MeshError(
+                f"{part.name} cannot stand as placed: its centre of mass is not over the area it rests on"
+                " (it touches the bed at a point or an edge); turn it (orient.mode=auto or orient.rotate_deg)"
+                " or turn on support (support.mode=everywhere)"
+            )
+        turn = _euler_deg(rotation)
+        turned.append(ModelPart(part.name, mesh, part.repairs, part.warnings))
+        turns.append(turn)
+        report.append({"name": part.name, **entry, "rotation_deg": list(turn)})
+    return OrientedModel(place_parts(turned, spacing_mm, profile, turns), tuple(report))
+
+
+def _rotation(
+    part: ModelPart, settings: OrientSettings, layer_height_mm: float, overhang_angle_deg: float
+) -> tuple[FloatArray, dict[str, Any]]:
+    if settings.rotate_deg is not None:
+        matrix = Rotation.from_euler("xyz", settings.rotate_deg, degrees=True).as_matrix()
+        return matrix, {"mode": "rotate", "direction": _direction(matrix)}
+    if settings.mode == "none":
+        return np.eye(3), {"mode": "none", "direction": [0.0, 0.0, 1.0]}
+    result = choose_orientation(part.mesh, settings, layer_height_mm, overhang_angle_deg)
+    entry = {
+        "mode": "auto",
+        "preset": settings.preset if settings.weights is None else "custom",
+        "direction": _direction(result.best.rotation),
+        "chosen": result.best.objectives(),
+        "input": result.input_score.objectives(),
+        "candidates": len(result.candidates),
+    }
+    return np.asarray(result.best.rotation, dtype=np.float64), entry
+
+
+def _direction(rotation: FloatArray) -> list[float]:
+    """The direction in the file's frame that the rotation turns to +Z."""
+    return [round(float(c), 6) for c in np.asarray(rotation).T @ np.array([0.0, 0.0, 1.0])]
+
+
+def _rotated(mesh: Mesh, rotation: FloatArray) -> Mesh:
+    if np.allclose(rotation, np.eye(3)):
+        return mesh
+    centre = (mesh.bounds[0] + mesh.bounds[1]) / 2.0
+    return Mesh((mesh.vertices - centre) @ rotation.T + centre, mesh.faces)
+
+
+def _euler_deg(rotation: FloatArray) -> tuple[float, float, float]:
+    if np.allclose(rotation, np.eye(3)):
+        return (0.0, 0.0, 0.0)
+    x, y, z = Rotation.from_matrix(rotation).as_euler("xyz", degrees=True)
+    return (round(float(x), 4), round(float(y), 4), round(float(z), 4))
+
+
+def _stands(mesh: Mesh) -> bool:
+    """Is the centre of mass over the convex hull of the vertices touching the bed?"""
+    corners = mesh.triangles
+    tetra = np.einsum("ij,ij->i", corners[:, 0], np.cross(corners[:, 1], corners[:, 2])) / 6.0
+    volume = float(tetra.sum())
+    if not volume > 0:
+        return True  # not a closed solid: the loader has warned; let slicing decide
+    centre = (tetra[:, None] * corners.mean(axis=1)).sum(axis=0) * 0.75 / volume
+    low = mesh.vertices[mesh.vertices[:, 2] - mesh.bounds[0, 2] <= _BED_CONTACT_MM, :2]
+    if len(low) < 3:
+        return False
+    try:
+        hull = ConvexHull(low)
+    except QhullError:
+        return False  # the contact is a line
+    return bool(np.all(hull.equations[:, :2] @ centre[:2] + hull.equations[:, 2] <= 1e-9))

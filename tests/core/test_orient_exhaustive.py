@@ -1,0 +1,60 @@
+"""choose_orientation against all 642 uniform directions, on real parts turned at random.
+
+The issue's claim: for featuretype.stl and adis16480.stl, each turned by 10 random rotations, the
+chosen orientation needs at most 5 % more support than the best of the 642 uniform directions
+scored exhaustively with the same objective, and never more than the input orientation.
+"""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from pentaslice.geometry.types import Mesh
+from pentaslice.stages.load import ModelSource, load_model
+from pentaslice.stages.orient import choose_orientation
+from pentaslice.stages.orient.candidates import uniform_directions
+from pentaslice.stages.orient.objectives import evaluate, mesh_facts
+from pentaslice.stages.orient.presets import weights_for
+from pentaslice_contracts import LoadSettings, load_profile
+from pentaslice_contracts.settings import OrientSettings, SupportSettings
+
+MODELS = ("featuretype.stl", "adis16480.stl")
+ROTATIONS = 10
+SETTINGS = OrientSettings()  # the default preset, min-support
+OVERHANG_DEG = SupportSettings().overhang_angle_deg
+LAYER_MM = 0.2
+
+
+@functools.cache
+def _load(path: Path) -> Mesh:
+    """Each model loaded once for all its rotations."""
+    return load_model([ModelSource(path.name, path.read_bytes())], LoadSettings(), load_profile("generic-3axis")).mesh
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("turn", range(ROTATIONS))
+@pytest.mark.parametrize("name", MODELS)
+def test_chosen_support_is_within_5_percent_of_the_best_of_642(models_dir: Path, name: str, turn: int) -> None:
+    rotation = Rotation.random(ROTATIONS, random_state=2024).as_matrix()[turn]
+    mesh = _load(models_dir / name)
+    part = Mesh(mesh.vertices @ rotation.T, mesh.faces)
+    result = choose_orientation(part, SETTINGS, LAYER_MM, OVERHANG_DEG, supported=True)
+    facts = mesh_facts(part, SETTINGS.ray_grid_cells)
+    every = evaluate(facts, uniform_directions(642), SETTINGS, LAYER_MM, weights_for(SETTINGS), OVERHANG_DEG, True)
+    # The stage only picks directions the part can stand in (on its bed contact and its support):
+    # a part balanced on a corner with no support at all needs none, but falls over.
+    standing = [s.support_volume_mm3 for s in every if s.stability_ratio > SETTINGS.min_stability_ratio]
+    assert standing, "no uniform direction stands: the comparison would be empty"
+    best = min(standing)
+    # Near-zero cases: the cast resolves support in rays of one cell's cross-section, so one ray's
+    # worth of support the whole height of the part (cell^2 x diameter, ~0.1 % of these parts'
+    # volume) is below its resolution.
+    slack = facts.cell_mm**2 * facts.diameter_mm
+    chosen = result.best.support_volume_mm3
+    assert chosen <= 1.05 * best + slack, (chosen, best, np.round(result.best.direction, 4).tolist())
+    assert chosen <= result.input_score.support_volume_mm3 + slack
