@@ -18,7 +18,7 @@ exact shapely STRtree distance query, so a 600-layer, 25 MB G-code checks in a f
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -567,7 +567,7 @@ def contact_area(
         rest = _buffer([(layer, support[open_])], half)
         covers = _buffer([(layers[j], sub.near(j, True, boxes)) for j in above], half)
         if not covers.is_empty:
-            rest = shapely.difference(rest, covers)
+            rest = _overlay(shapely.difference, rest, covers)
         top_area += float(shapely.area(rest))
         touch = 0.0
         for j in _up_to(zs, i, reach_mm):
@@ -577,7 +577,7 @@ def contact_area(
             if len(resting) == 0:
                 continue
             part = _buffer([(layers[j], resting)], half)
-            got = float(shapely.area(shapely.intersection(rest, part)))
+            got = float(shapely.area(_overlay(shapely.intersection, rest, part)))
             if got <= 0.0:
                 continue
             dz = round(float(zs[j] - zs[i]), 2)
@@ -585,7 +585,7 @@ def contact_area(
             reach_area += got
             if zs[j] - zs[i] <= contact_dz:
                 touch += got
-            rest = shapely.difference(rest, part)
+            rest = _overlay(shapely.difference, rest, part)
         sub.forget_below(i - 1)
         if touch > 0.0:
             area += touch
@@ -695,6 +695,15 @@ def _buffer(pieces: Sequence[tuple[PrintedLayer, IntArray]], half_width: float) 
     if not lines:
         return shapely.Polygon()
     return shapely.buffer(shapely.multilinestrings(np.concatenate(lines)), half_width, quad_segs=2)
+
+
+def _overlay(operation: Callable[..., shapely.Geometry], a: shapely.Geometry, b: shapely.Geometry) -> shapely.Geometry:
+    """``operation(a, b)``; again on repaired inputs when GEOS fails: its buffer of many crossing polylines is,
+    rarely, invalid (nested shells; seen on tree-support layers)."""
+    try:
+        return operation(a, b)
+    except shapely.errors.GEOSException:
+        return operation(shapely.make_valid(a), shapely.make_valid(b))
 
 
 def _boxes(start: FloatArray, end: FloatArray, grow_mm: float) -> NDArray[np.object_]:

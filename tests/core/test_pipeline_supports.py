@@ -82,9 +82,13 @@ def test_rotate_by_hand_is_applied_and_recorded() -> None:
     assert report["parts"][0]["rotation_deg"] == pytest.approx((180.0, 0.0, 0.0))  # type: ignore[index]
 
 
-def test_a_part_that_cannot_stand_without_support_is_refused() -> None:
-    ball = stl(manifold3d.Manifold.sphere(10, 48))
-    with pytest.raises(MeshError, match="cannot stand"):
-        run(ball, **{"support.mode": "none"})
-    supported = run(ball, **{"support.mode": "everywhere"})
-    assert supported["support_filament_mm"] > 0
+def test_a_part_that_cannot_stand_is_refused() -> None:
+    # A cone on its tip: a point on the bed, which no support under an overhang can hold.
+    tip_down = stl(manifold3d.Manifold.cylinder(20, 0.0, 10.0, 48))
+    for mode in ("none", "everywhere"):
+        with pytest.raises(MeshError, match="cannot stand"):
+            run(tip_down, **{"support.mode": mode})
+    turned = run(tip_down, **{"orient.mode": "auto"})
+    assert turned["orientation"][0]["direction"][2] < -0.99  # type: ignore[index]  # stood on its base
+    # A ball stands on the small disc its first layer makes.
+    assert run(stl(manifold3d.Manifold.sphere(10, 48)), **{"support.mode": "none"})["layers"] == 100

@@ -9,12 +9,12 @@ from pathlib import Path
 from worker_harness import SLOW_SLICE, Harness, in_stage, stage_finished_counts, status_counts
 
 from pentaslice.gcode_reader import read_gcode
+from pentaslice import pipeline
 from pentaslice.pipeline import slice_model
 from pentaslice.stages.load import ModelSource
 from pentaslice_contracts import Settings, apply_overrides, load_profile
 from pentaslice_contracts.jobs import PLANAR_STAGES, JobRecord, JobStatus
 
-STAGE_OUTPUTS = {"ingest": "model", "slice": "layers", "path": "toolpaths", "gcode": "gcode"}
 
 
 def nan_stl() -> bytes:
@@ -33,7 +33,8 @@ def test_planar_job_runs_every_stage_and_matches_the_in_process_pipeline(
     record = harness.wait_finished(job_id, timeout_s=60)
     assert record.status is JobStatus.SUCCEEDED, record.error
     assert record.progress == 1.0 and record.error is None and record.finished_at is not None
-    assert set(record.artifacts) == {"model", "layers", "toolpaths", "gcode", "estimate", "report"}
+    outputs = {name for stage in pipeline.PLANAR_STAGES for name in stage.outputs}
+    assert set(record.artifacts) == {*outputs, "report"}
     assert all(harness.artifacts.exists(key) for key in record.artifacts.values())
     assert set(record.stage_seconds) == set(PLANAR_STAGES)
     assert record.report is not None
@@ -115,7 +116,7 @@ def test_a_redelivered_task_whose_outputs_exist_is_skipped(harness: Harness, wor
     assert stage_finished_counts(harness.events(job_id)) == dict.fromkeys(PLANAR_STAGES, 1)  # nothing re-ran
     assert again.stage_seconds == done.stage_seconds
     log = worker.log()
-    for stage in ("slice", "path", "gcode"):
+    for stage in PLANAR_STAGES[PLANAR_STAGES.index("slice") :]:
         assert f"{stage} outputs already stored, stage skipped" in log
     # a task for a job that is over does nothing at all
     harness.send("ingest", job_id)
@@ -136,6 +137,6 @@ def test_a_stage_past_the_soft_time_limit_fails_with_the_limit_in_the_reason(
     record = harness.wait_finished(job_id, timeout_s=60)
     assert record.status is JobStatus.FAILED and record.error is not None
     assert record.error.kind == "resources"
-    assert re.fullmatch(r"the (ingest|slice|path) stage took longer than 1 s", record.error.reason), record.error
+    assert re.fullmatch(r"the (ingest|orient|support|slice|path) stage took longer than 1 s", record.error.reason), record.error
     assert worker.process.poll() is None
     assert harness.wait_finished(harness.submit(models_dir / "y_shape.stl"), timeout_s=60).status is JobStatus.SUCCEEDED

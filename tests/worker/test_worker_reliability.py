@@ -29,7 +29,7 @@ def test_worker_killed_mid_slice_then_a_new_worker_finishes_the_job_once(
     worker_process(env=SHORT_VISIBILITY)
     record = harness.wait_finished(job_id, timeout_s=90)
     assert record.status is JobStatus.SUCCEEDED, record.error
-    assert record.attempts == {"ingest": 1, "slice": 2, "path": 1, "gcode": 1}
+    assert record.attempts == {**dict.fromkeys(PLANAR_STAGES, 1), "slice": 2}
     events = harness.events(job_id)
     assert stage_finished_counts(events) == dict.fromkeys(PLANAR_STAGES, 1)  # each stage's outputs stored once
     assert status_counts(events, JobStatus.SUCCEEDED) == 1

@@ -7,7 +7,7 @@ import pytest
 import redis
 from billiard.exceptions import TimeLimitExceeded
 
-from pentaslice_contracts.jobs import JobRecord, JobStatus
+from pentaslice_contracts.jobs import PLANAR_STAGES, JobRecord, JobStatus
 from pentaslice_store import DirectoryStore, JobStore
 from pentaslice_worker.runner import StageRunner
 
@@ -39,10 +39,10 @@ def test_a_stage_runs_stores_its_outputs_and_queues_the_next(parts, models_dir: 
     assert runner.run("ingest", "j1") == "done"
     record = jobs.get("j1")
     assert record is not None and record.status is JobStatus.RUNNING
-    assert artifacts.exists(record.artifacts["model"])
-    assert sent == [("slice", "j1")]
+    assert artifacts.exists(record.artifacts["parts"])
+    assert sent == [("orient", "j1")]
     assert runner.run("ingest", "j1") == "skipped"  # redelivered: outputs exist, chain not past it yet
-    assert sent == [("slice", "j1"), ("slice", "j1")]
+    assert sent == [("orient", "j1"), ("orient", "j1")]
     jobs.update("j1", stage="path")
     assert runner.run("ingest", "j1") == "skipped"
     assert len(sent) == 2  # the chain moved on: no second copy of the next stage
@@ -51,11 +51,11 @@ def test_a_stage_runs_stores_its_outputs_and_queues_the_next(parts, models_dir: 
 def test_the_last_stage_builds_the_report_and_succeeds_once(parts, models_dir: Path) -> None:
     runner, jobs, artifacts, sent = parts
     make_job(jobs, artifacts, models_dir)
-    for stage in ("ingest", "slice", "path", "gcode"):
+    for stage in PLANAR_STAGES:
         assert runner.run(stage, "j1") == "done"
     record = jobs.get("j1")
     assert record is not None and record.status is JobStatus.SUCCEEDED and record.report is not None
-    assert sent == [("slice", "j1"), ("path", "j1"), ("gcode", "j1")]
+    assert sent == [(stage, "j1") for stage in PLANAR_STAGES[1:]]
     assert runner.run("gcode", "j1") == "finished"
     assert [e.status for e in jobs.read_events("j1") if e.type == "status"] == [JobStatus.RUNNING, JobStatus.SUCCEEDED]
 
@@ -63,7 +63,8 @@ def test_the_last_stage_builds_the_report_and_succeeds_once(parts, models_dir: P
 def test_cancel_before_the_stage_starts(parts, models_dir: Path) -> None:
     runner, jobs, artifacts, _ = parts
     make_job(jobs, artifacts, models_dir)
-    runner.run("ingest", "j1")
+    for stage in ("ingest", "orient", "support"):
+        runner.run(stage, "j1")
     jobs.request_cancel("j1")
     assert runner.run("slice", "j1") == "canceled"
     record = jobs.get("j1")
@@ -116,13 +117,14 @@ def test_tasks_of_an_earlier_run_are_dropped_after_a_retry(parts, models_dir: Pa
     assert runner.run("ingest", "j1", 1) == "stale"  # the old task: nothing runs twice
     assert sent == []
     assert runner.run("ingest", "j1", 2) == "done"
-    assert sent == [("slice", "j1")]
+    assert sent == [("orient", "j1")]
 
 
 def test_a_job_deleted_while_its_stage_runs_stops_quietly(parts, models_dir: Path) -> None:
     runner, jobs, artifacts, sent = parts
     make_job(jobs, artifacts, models_dir)
-    assert runner.run("ingest", "j1") == "done"
+    for stage in ("ingest", "orient", "support"):
+        assert runner.run(stage, "j1") == "done"
     real_update = jobs.update
 
     def delete_then_update(job_id: str, **changes: object) -> JobRecord:
@@ -135,4 +137,4 @@ def test_a_job_deleted_while_its_stage_runs_stops_quietly(parts, models_dir: Pat
     assert runner.run("slice", "j1") == "canceled"
     assert jobs.get("j1") is None
     assert not jobs.redis.exists("pentaslice:job:j1:events"), "no orphan event stream"
-    assert sent == [("slice", "j1")], "nothing queued after the deleted job's slice stage"
+    assert sent == [("orient", "j1"), ("support", "j1"), ("slice", "j1")], "nothing queued after the deleted job's slice"

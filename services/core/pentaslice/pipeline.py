@@ -62,7 +62,7 @@ def _orient(job: Job, values: Mapping[str, Any], progress: Progress | None) -> d
         job.profile,
         s.slice.layer_height_mm,
         s.support.overhang_angle_deg,
-        supported=s.support.mode != "none",
+        first_layer_mm=s.slice.first_layer_height_mm,
     )
     return {"model": oriented.model, "orientation": list(oriented.orientation)}
 

@@ -17,8 +17,8 @@ from pentaslice_contracts.errors import MeshError
 from pentaslice_contracts.profiles import PrinterProfile
 from pentaslice_contracts.settings import OrientSettings
 
-_BED_CONTACT_MM = 0.05
-"""Vertices this close to the lowest point count as touching the bed."""
+_MIN_CONTACT_MM2 = 1.0
+"""Less first-layer footprint than this is a point or an edge on the bed, not a base to stand on."""
 
 
 @dataclass(frozen=True)
@@ -36,13 +36,14 @@ def orient_parts(
     profile: PrinterProfile,
     layer_height_mm: float,
     overhang_angle_deg: float,
-    supported: bool,
+    first_layer_mm: float = 0.2,
 ) -> OrientedModel:
     """Turn each part (by hand with ``rotate_deg``, automatically in mode ``auto``, or not at all),
     then arrange them on the bed.
 
-    ``supported`` says whether support will be generated: without it, a part left standing on a
-    point or an edge (its centre of mass not over its bed contact) is refused with a MeshError.
+    A part left touching the bed at a point or an edge (less than 1 mm^2 of it within the first
+    layer) is refused with a MeshError: support under overhangs does not hold it at its base. One
+    whose centre of mass is not over that footprint gets a warning (it may topple).
     """
     turned: list[ModelPart] = []
     turns: list[tuple[float, float, float]] = []
@@ -50,14 +51,21 @@ def orient_parts(
     for part in loaded.parts:
         rotation, entry = _rotation(part, settings, layer_height_mm, overhang_angle_deg)
         mesh = _rotated(part.mesh, rotation)
-        if not supported and not _stands(mesh):
+        footprint_mm2, balanced = _footprint(mesh, first_layer_mm)
+        if footprint_mm2 < _MIN_CONTACT_MM2:
             raise MeshError(
-                f"{part.name} cannot stand as placed: its centre of mass is not over the area it rests on"
-                " (it touches the bed at a point or an edge); turn it (orient.mode=auto or orient.rotate_deg)"
-                " or turn on support (support.mode=everywhere)"
+                f"{part.name} cannot stand as placed: it touches the bed only at a point or an edge"
+                f" ({footprint_mm2:.2f} mm^2 within the first layer); turn it onto a flat face (orient.mode=auto or"
+                " orient.rotate_deg) or add a base to the model"
+            )
+        warnings = part.warnings
+        if not balanced:
+            warnings += (
+                f"{part.name}: its centre of mass is not over the {footprint_mm2:.0f} mm^2 it rests on, so it may"
+                " topple while printing; turn it (orient.mode=auto) or give it a brim or a base",
             )
         turn = _euler_deg(rotation)
-        turned.append(ModelPart(part.name, mesh, part.repairs, part.warnings))
+        turned.append(ModelPart(part.name, mesh, part.repairs, warnings))
         turns.append(turn)
         report.append({"name": part.name, **entry, "rotation_deg": list(turn)})
     return OrientedModel(place_parts(turned, spacing_mm, profile, turns), tuple(report))
@@ -102,19 +110,20 @@ def _euler_deg(rotation: FloatArray) -> tuple[float, float, float]:
     return (round(float(x), 4), round(float(y), 4), round(float(z), 4))
 
 
-def _stands(mesh: Mesh) -> bool:
-    """Is the centre of mass over the convex hull of the vertices touching the bed?"""
+def _footprint(mesh: Mesh, first_layer_mm: float) -> tuple[float, bool]:
+    """Area (mm^2) of the convex hull of the part within the first layer, and whether the centre
+    of mass is over it. Every face reaching below the layer's top has a vertex there."""
+    low = mesh.vertices[mesh.vertices[:, 2] - mesh.bounds[0, 2] <= first_layer_mm, :2]
+    if len(low) < 3:
+        return 0.0, False
+    try:
+        hull = ConvexHull(low)
+    except QhullError:
+        return 0.0, False  # the contact is a line
     corners = mesh.triangles
     tetra = np.einsum("ij,ij->i", corners[:, 0], np.cross(corners[:, 1], corners[:, 2])) / 6.0
     volume = float(tetra.sum())
     if not volume > 0:
-        return True  # not a closed solid: the loader has warned; let slicing decide
+        return float(hull.volume), True  # not a closed solid: the loader has warned
     centre = (tetra[:, None] * corners.mean(axis=1)).sum(axis=0) * 0.75 / volume
-    low = mesh.vertices[mesh.vertices[:, 2] - mesh.bounds[0, 2] <= _BED_CONTACT_MM, :2]
-    if len(low) < 3:
-        return False
-    try:
-        hull = ConvexHull(low)
-    except QhullError:
-        return False  # the contact is a line
-    return bool(np.all(hull.equations[:, :2] @ centre[:2] + hull.equations[:, 2] <= 1e-9))
+    return float(hull.volume), bool(np.all(hull.equations[:, :2] @ centre[:2] + hull.equations[:, 2] <= 1e-9))
