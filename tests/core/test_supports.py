@@ -120,7 +120,7 @@ def test_columns_style_cuts_the_body_into_pillars() -> None:
 def test_support_settings_out_of_range_say_what_is_allowed() -> None:
     with pytest.raises(SettingsError, match=r"support.overhang_angle_deg.*<= 89"):
         apply_overrides(Settings(), {"support.overhang_angle_deg": 95})
-    with pytest.raises(SettingsError, match="support.mode"):
+    with pytest.raises(SettingsError, match=r"support\.mode"):
         apply_overrides(Settings(), {"support.mode": "sometimes"})
-    with pytest.raises(SettingsError, match="column_size_mm"):
+    with pytest.raises(SettingsError, match=r"column_size_mm"):
         apply_overrides(Settings(), {"support.column_size_mm": 5, "support.column_pitch_mm": 4})

@@ -8,13 +8,12 @@ from pathlib import Path
 
 from worker_harness import SLOW_SLICE, Harness, in_stage, stage_finished_counts, status_counts
 
-from pentaslice.gcode_reader import read_gcode
 from pentaslice import pipeline
+from pentaslice.gcode_reader import read_gcode
 from pentaslice.pipeline import slice_model
 from pentaslice.stages.load import ModelSource
 from pentaslice_contracts import Settings, apply_overrides, load_profile
 from pentaslice_contracts.jobs import PLANAR_STAGES, JobRecord, JobStatus
-
 
 
 def nan_stl() -> bytes:
@@ -137,6 +136,7 @@ def test_a_stage_past_the_soft_time_limit_fails_with_the_limit_in_the_reason(
     record = harness.wait_finished(job_id, timeout_s=60)
     assert record.status is JobStatus.FAILED and record.error is not None
     assert record.error.kind == "resources"
-    assert re.fullmatch(r"the (ingest|orient|support|slice|path) stage took longer than 1 s", record.error.reason), record.error
+    limit = r"the (ingest|orient|support|slice|path) stage took longer than 1 s"
+    assert re.fullmatch(limit, record.error.reason), record.error
     assert worker.process.poll() is None
     assert harness.wait_finished(harness.submit(models_dir / "y_shape.stl"), timeout_s=60).status is JobStatus.SUCCEEDED

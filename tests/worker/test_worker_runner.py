@@ -137,4 +137,4 @@ def test_a_job_deleted_while_its_stage_runs_stops_quietly(parts, models_dir: Pat
     assert runner.run("slice", "j1") == "canceled"
     assert jobs.get("j1") is None
     assert not jobs.redis.exists("pentaslice:job:j1:events"), "no orphan event stream"
-    assert sent == [("orient", "j1"), ("support", "j1"), ("slice", "j1")], "nothing queued after the deleted job's slice"
+    assert sent == [("orient", "j1"), ("support", "j1"), ("slice", "j1")], "nothing queued after the deleted job"

@@ -243,6 +243,11 @@ class SupportSettings(_Group):
     )
     line_spacing_mm: float = Field(2.5, ge=0.5, le=20.0, description="Distance between support body lines.")
     pattern_angle_deg: float = Field(0.0, ge=-180.0, le=180.0, description="Direction of support body lines.")
+    outline: bool = Field(
+        True,
+        description="Lines and grid styles: print a loop round every support region, so the part's edges over"
+        " the support rest on it.",
+    )
     interface_layers: int = Field(
         2, ge=0, le=20, description="Dense layers at the top of the support, under the part."
     )

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from pentaslice.geometry.types import Area
 
@@ -20,8 +20,8 @@ class Layer:
     z_mm: float
     height_mm: float
     area: Area
-    support: Area = Area()
-    support_interface: Area = Area()
+    support: Area = field(default_factory=Area)
+    support_interface: Area = field(default_factory=Area)
 
     @property
     def bottom_mm(self) -> float:

@@ -14,7 +14,7 @@ from pentaslice.geometry.types import FloatArray, IntArray
 
 
 def _frozen(array: np.ndarray, dtype: type) -> np.ndarray:
-    out = np.ascontiguousarray(array, dtype=dtype)
+    out: np.ndarray = np.ascontiguousarray(array, dtype=dtype)
     out.flags.writeable = False
     return out
 
@@ -55,8 +55,8 @@ class SupportColumns:
 
     @classmethod
     def empty(cls, cell_mm: float = 1.0) -> SupportColumns:
-        none = np.zeros(0)
-        return cls(np.zeros(2), cell_mm, none, none, none, none, none.astype(bool))
+        none, index = np.zeros(0), np.zeros(0, dtype=np.int64)
+        return cls(np.zeros(2), cell_mm, index, index, none, none, none.astype(bool))
 
 
 @dataclass(frozen=True)

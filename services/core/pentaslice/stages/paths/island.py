@@ -8,6 +8,7 @@ import manifold3d as mf
 import numpy as np
 
 from pentaslice.geometry.types import FloatArray
+from pentaslice.stages.paths.bridges import Bridge
 from pentaslice.stages.paths.gapfill import clean_gaps, gap_lines
 from pentaslice.stages.paths.ordering import Piece
 from pentaslice.stages.paths.sections import inset, rings
@@ -22,7 +23,8 @@ SOLID_NOISE_MM2 = 1e-4
 
 @dataclass(frozen=True)
 class IslandPlan:
-    """One island's walls by level (outer = 0), gap fill, and the regions skin and infill go in."""
+    """One island's walls by level (outer = 0), gap fill, and the regions skin and infill go in
+    (``bridges``: skin over air, printed at its own angle; ``solid`` is the rest of the skin)."""
 
     wall_levels: tuple[tuple[Piece, ...], ...]
     gap_fill: tuple[Piece, ...]
@@ -32,6 +34,7 @@ class IslandPlan:
     """(n, 2) float64 mm: the island's boundary points, to pick the nearest island."""
     thin_regions: int
     """Parts thinner than one line width (no wall fits), for the warning."""
+    bridges: tuple[Bridge, ...] = ()
 
 
 def split_solid(fill: mf.CrossSection, mask: SparseMask, expand_mm: float) -> tuple[mf.CrossSection, mf.CrossSection]:

@@ -15,7 +15,7 @@ from pentaslice.geometry.types import FloatArray
 from pentaslice.stages.paths.hatch import Hatch
 
 
-def _candidates(h: Hatch, max_connector_mm: float) -> tuple[np.ndarray, np.ndarray]:
+def _candidates(h: Hatch, max_connector_mm: float, linkable: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
     """Pairs (from, to) of crossing indices that may be linked, walking forward along a ring."""
     bnd = h.boundary
     ring = bnd.ring[h.edge]
@@ -37,6 +37,8 @@ def _candidates(h: Hatch, max_connector_mm: float) -> tuple[np.ndarray, np.ndarr
         & h.keep[seg_a]
         & h.keep[seg_b]
     )
+    if linkable is not None:
+        ok &= linkable[a] & linkable[b]
     a, b = a[ok], b[ok]
     by_line = np.argsort(np.minimum(h.line[a], h.line[b]), kind="stable")
     return a[by_line], b[by_line]
@@ -79,12 +81,15 @@ def _spans(h: Hatch, a: np.ndarray, b: np.ndarray) -> tuple[list[int], list[int]
     return start.tolist(), size.tolist(), (ei + 1 - start).tolist(), count.tolist()
 
 
-def link_zigzag(h: Hatch, max_connector_mm: float) -> list[tuple[int, FloatArray]]:
+def link_zigzag(h: Hatch, max_connector_mm: float, linkable: np.ndarray | None = None) -> list[tuple[int, FloatArray]]:
     """Polylines ((n, 2) float64 mm) made of the kept segments and the accepted links, each with
-    the ring its first point lies on (links never leave a ring, so a chain stays in one region)."""
+    the ring its first point lies on (links never leave a ring, so a chain stays in one region).
+
+    ``linkable``: (c,) bool per crossing of ``h``; when given, only crossings marked True are linked.
+    """
     if not h.keep.any():
         return []
-    a, b = _candidates(h, max_connector_mm) if max_connector_mm > 0 else (np.zeros(0, int), np.zeros(0, int))
+    a, b = _candidates(h, max_connector_mm, linkable) if max_connector_mm > 0 else (np.zeros(0, int), np.zeros(0, int))
     partner, candidate = _accept(h, a, b)
     start, size, first, count = _spans(h, a, b)
     forward_from = a.tolist()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 
 import manifold3d as mf
 import numpy as np
@@ -10,11 +11,12 @@ import numpy as np
 from pentaslice.geometry.tolerance import DEFAULT_TOLERANCE, Tolerance
 from pentaslice.geometry.types import FloatArray
 from pentaslice.layers import Layer, LayerStack
+from pentaslice.stages.paths.bridges import NOISE_MM2, bridge_lines, island_bridges
 from pentaslice.stages.paths.infill import Owned, infill_lines, skin_lines
 from pentaslice.stages.paths.island import IslandPlan, plan_island
 from pentaslice.stages.paths.moves import LayerFrame, layer_moves, outline_edges
 from pentaslice.stages.paths.ordering import Piece, order_pieces
-from pentaslice.stages.paths.sections import area_section, parts, rings
+from pentaslice.stages.paths.sections import area_section, inset, parts, rings
 from pentaslice.stages.paths.skins import SparseMask, sparse_masks
 from pentaslice.stages.paths.spacing import line_spacing_mm
 from pentaslice.stages.paths.support import order_support, plan_support
@@ -55,7 +57,84 @@ def _fill_pieces(
     infill = _by_island(count, lines, Role.INFILL, False, width)
     for n, extra in enumerate(_by_island(count, loops, Role.INFILL, True, width)):
         infill[n].extend(extra)
-    return _by_island(count, skin, Role.SKIN, False, width), infill
+    skins = _by_island(count, skin, Role.SKIN, False, width)
+    for n, island in enumerate(islands):
+        for bridge in island.bridges:
+            skins[n].extend(Piece(Role.SKIN, p, False, width) for p in bridge_lines(bridge, spacing, s.min_feature_mm))
+    return skins, infill
+
+
+class _Under:
+    """What may hold each layer up: the part's layer below (``coarse`` sections) and, when support is
+    printed, the support areas of the layers up to ``z_gap_mm`` under the layer (grown by ``xy_gap_mm``:
+    the support keeps that gap from the part, and the part above spans it)."""
+
+    def __init__(self, stack: LayerStack, coarse: list[mf.CrossSection], support: SupportSettings | None) -> None:
+        self.layers = stack.layers
+        self.coarse = coarse
+        self.support = support if support is not None and support.mode != "none" else None
+        self._held: dict[int, mf.CrossSection] = {}
+
+    def _support_at(self, j: int) -> mf.CrossSection:
+        if j not in self._held:
+            layer, sup = self.layers[j], self.support
+            assert sup is not None
+            pieces = [area_section(a, MASK_SIMPLIFY_MM) for a in (layer.support, layer.support_interface)]
+            held = mf.CrossSection.compose([p for p in pieces if not p.is_empty()])
+            self._held[j] = inset(held, sup.xy_gap_mm)
+        return self._held[j]
+
+    def support_under(self, n: int) -> mf.CrossSection | None:
+        """The support holding layer ``n`` up, or None when there is none."""
+        if self.support is None:
+            return None
+        lowest = self.layers[n].bottom_mm - self.support.z_gap_mm - 1e-3
+        found = []
+        for j in range(n - 1, -1, -1):
+            if self.layers[j].z_mm < lowest:
+                break
+            if not (self.layers[j].support.is_empty and self.layers[j].support_interface.is_empty):
+                found.append(self._support_at(j))
+        found = [f for f in found if not f.is_empty()]
+        if not found:
+            return None
+        return found[0] if len(found) == 1 else mf.CrossSection.compose(found)
+
+
+def _with_bridges(
+    islands: list[IslandPlan], n: int, under: _Under, width: float, spacing: float, s: PathSettings
+) -> list[IslandPlan]:
+    """The islands with their skin over air (not over layer ``n - 1`` nor support) taken out as bridges.
+
+    One boolean per layer that has any solid region (its solid against the layer below); everything
+    else only on the few layers where some of it is over air.
+    """
+    holding = [k for k, island in enumerate(islands) if not island.solid.is_empty()]
+    if n == 0 or not holding:
+        return islands
+    solids = [islands[k].solid for k in holding]
+    span = (solids[0] if len(solids) == 1 else mf.CrossSection.compose(solids)) - under.coarse[n - 1]
+    if span.area() <= NOISE_MM2:
+        return islands
+    support = under.support_under(n)
+    if support is not None:
+        span = span - support
+        if span.area() <= NOISE_MM2:
+            return islands
+    air = under.coarse[n] - under.coarse[n - 1]
+    if support is not None:
+        air = air - support
+    anchor = max(width, s.skin_anchor_mm)
+    out = list(islands)
+    for k in holding:
+        island = islands[k]
+        own = span if len(holding) == 1 else span ^ island.solid
+        if own.area() <= NOISE_MM2:
+            continue
+        found = island_bridges(island.solid, island.sparse, own, air, width, spacing, anchor, s.min_feature_mm)
+        if found is not None:
+            out[k] = replace(island, solid=found.solid, sparse=found.sparse, bridges=found.bridges)
+    return out
 
 
 def _order_island(
@@ -125,19 +204,22 @@ def _order_layer(
 
 
 def _plan_layer(
+    n: int,
     layer: Layer,
     section: mf.CrossSection,
     mask: SparseMask,
-    first: bool,
     position: FloatArray | None,
     s: PathSettings,
     support: SupportSettings | None,
     simplify_mm: float,
+    below: _Under | None,
 ) -> tuple[LayerPlan, FloatArray | None, int]:
-    """One layer: its support first, then the part's islands (see ``plan_paths``)."""
-    width = s.first_layer_line_width_mm if first else s.line_width_mm
+    """Layer ``n``: its support first, then the part's islands (see ``plan_paths``)."""
+    width = s.first_layer_line_width_mm if n == 0 else s.line_width_mm
     spacing = line_spacing_mm(width, layer.height_mm)
     islands = [plan_island(part, mask, width, spacing, s) for part in parts(section)]
+    if below is not None:
+        islands = _with_bridges(islands, n, below, width, spacing, s)
     skin, infill = _fill_pieces(islands, layer.index, width, spacing, s)
     held = plan_support(layer, width, s, support, simplify_mm)
     under, here = order_support(held, position)
@@ -155,6 +237,7 @@ def plan_paths(
     tol: Tolerance = DEFAULT_TOLERANCE,
     progress: Callable[[float], None] | None = None,
     support: SupportSettings | None = None,
+    bridges: bool = True,
 ) -> Toolpaths:
     """Ordered extrusions and travels for every layer of ``stack``.
 
@@ -164,17 +247,21 @@ def plan_paths(
     areas are printed in ``support.style`` (see ``support.py``) before the part's islands: each
     layer ends on the part, and leaves it for the support only at the layer change, when the nozzle
     moves anyway. Without ``support`` the support areas are ignored.
+    With ``bridges``, skin over air (over neither the layer below nor printed support) is printed as
+    bridges: straight lines across the span, anchored at both ends (see ``bridges.py``); without, every
+    skin keeps the alternating skin angle.
     ``progress`` is called with the fraction of layers done (0..1].
     """
     sections = [area_section(layer.area, tol.simplify_mm) for layer in stack.layers]
     coarse = [section.simplify(MASK_SIMPLIFY_MM) for section in sections]
     masks = sparse_masks(coarse, settings.top_layers, settings.bottom_layers)
+    below = _Under(stack, coarse, support) if bridges else None
     tally = ThinTally()
     plans: list[LayerPlan] = []
     position: FloatArray | None = None
     for n, layer in enumerate(stack.layers):
         plan, position, thin = _plan_layer(
-            layer, sections[n], masks[n], n == 0, position, settings, support, tol.simplify_mm
+            n, layer, sections[n], masks[n], position, settings, support, tol.simplify_mm, below
         )
         plans.append(plan)
         tally.add(layer.index, thin, settings.first_layer_line_width_mm if n == 0 else settings.line_width_mm)

@@ -8,7 +8,8 @@ layer bridges across the one under it and the part rests on a closely spaced mes
 What each style prints (``width`` is the layer's line width):
 
 - lines: parallel lines ``line_spacing_mm`` apart at ``pattern_angle_deg``, joined into zigzags
-  along the region's boundary (Cura's zigzag support), no wall.
+  along the region's boundary (Cura's zigzag support); with ``outline``, the stretches of the
+  region's edge that no line comes near are traced too, so the part's edges over it are held.
 - grid: the same at ``pattern_angle_deg`` and +90, each direction twice ``line_spacing_mm`` apart,
   so a grid costs the material of lines (like the grid infill pattern and Cura's grid support).
 - columns: one loop around each pillar and solid lines inside it (turning 90 degrees every layer,
@@ -166,11 +167,77 @@ def _join(loops: list[FloatArray], chains: list[FloatArray], width: float) -> li
     return looped + alone
 
 
+_EDGE_SAMPLE_MM = 0.5
+"""Spacing of the points along a region's outline that are tested for a line near them."""
+
+
+def _edges(region: mf.CrossSection, chains: list[FloatArray], reach: float, width: float, min_mm: float) -> list[Piece]:
+    """The stretches of the region's outline farther than ``reach`` from every line, traced.
+
+    Lines end on edges that cross them, so those edges are held already; an edge running along the
+    lines can lie almost a spacing from the last one, and the part's edge above it would hang. Only
+    those stretches are printed (a whole loop on every layer would cost as much again as the lines).
+    They repeat layer after layer wherever the region does, so they stack.
+    """
+    loops = rings(region)
+    if not loops:
+        return []
+    dense = [_densified(loop, _EDGE_SAMPLE_MM) for loop in loops]
+    points = np.concatenate(dense)
+    if chains:
+        # One index of every line segment; a "within reach" query touches only the segments nearby.
+        segments = np.concatenate([np.stack([c[:-1], c[1:]], axis=1) for c in chains])
+        tree = shapely.STRtree(shapely.linestrings(segments))
+        near = tree.query(shapely.points(points), predicate="dwithin", distance=reach)[0]
+        far = np.ones(len(points), dtype=bool)
+        far[near] = False
+    else:
+        far = np.ones(len(points), dtype=bool)
+    pieces: list[Piece] = []
+    start = 0
+    for loop in dense:
+        flags = far[start : start + len(loop)]
+        start += len(loop)
+        for run in _cyclic_runs(flags):
+            path = loop[np.arange(run[0] - 1, run[1] + 1) % len(loop)]  # one point more at each end
+            if len(path) >= 2 and float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()) >= min_mm:
+                closed = run[1] - run[0] >= len(loop)
+                pieces.append(Piece(Role.SUPPORT, loop if closed else path, closed, width))
+    return pieces
+
+
+def _densified(loop: FloatArray, step_mm: float) -> FloatArray:
+    """The closed ring ``loop`` ((n, 2), first point not repeated) with points at most ``step_mm`` apart."""
+    nxt = np.roll(loop, -1, axis=0)
+    counts = np.maximum(1, np.ceil(np.linalg.norm(nxt - loop, axis=1) / step_mm)).astype(np.int64)
+    edge = np.repeat(np.arange(len(loop)), counts)
+    t = (np.arange(len(edge)) - np.repeat(np.cumsum(counts) - counts, counts)) / np.repeat(counts, counts)
+    return np.asarray(loop[edge] + t[:, None] * (nxt[edge] - loop[edge]), dtype=np.float64)
+
+
+def _cyclic_runs(flags: np.ndarray) -> list[tuple[int, int]]:
+    """(first, last + 1) of every run of True in a cyclic sequence; a run may wrap past the end
+    (first < 0 then), and an all-True sequence is one run of its full length."""
+    n = len(flags)
+    if not flags.any():
+        return []
+    if flags.all():
+        return [(0, n)]
+    shift = int(np.argmin(flags))  # start the scan on a False so no run wraps
+    rolled = np.roll(flags, -shift).astype(np.int8)
+    change = np.diff(np.r_[0, rolled, 0])
+    starts, ends = np.flatnonzero(change == 1), np.flatnonzero(change == -1)
+    return [
+        (int(a) + shift - n if a + shift >= n else int(a) + shift, int(b) + shift)
+        for a, b in zip(starts, ends, strict=True)
+    ]
+
+
 def _walled(
-    body: mf.CrossSection, family: LineFamily, width: float, overlap_ratio: float, min_mm: float
+    body: mf.CrossSection, families: list[LineFamily], width: float, overlap_ratio: float, min_mm: float
 ) -> list[Piece]:
-    """One loop half a width inside every region, and ``family``'s lines inside the loops (their ends
-    overlap the loop's bead by ``overlap_ratio`` widths, as infill meets the inner wall)."""
+    """One loop half a width inside every region, and the families' lines inside the loops (their
+    ends overlap the loop's bead by ``overlap_ratio`` widths, as infill meets the inner wall)."""
     centre = inset(body, -0.5 * width)
     loops = rings(centre)
     if not loops:
@@ -178,7 +245,7 @@ def _walled(
     long_enough = boundary(loops).ring_length_mm >= min_mm
     loops = [r for r, ok in zip(loops, long_enough.tolist(), strict=True) if ok]
     fill = inset(centre, -0.5 * width + overlap_ratio * width)
-    return _join(loops, _chains(fill, [family], min_mm), width)
+    return _join(loops, _chains(fill, families, min_mm), width)
 
 
 def _body(
@@ -188,16 +255,22 @@ def _body(
     # closer lines than side by side would overfill: the spacing never goes below solid
     spacing = max(sup.line_spacing_mm, solid)
     angle = sup.pattern_angle_deg
-    if sup.style == "lines":
-        return _lines(inset(body, -0.5 * width), [LineFamily(angle, spacing)], Role.SUPPORT, width, min_mm)
-    if sup.style == "grid":
-        grid = [LineFamily(angle, 2 * spacing), LineFamily(angle + 90.0, 2 * spacing)]
-        return _lines(inset(body, -0.5 * width), grid, Role.SUPPORT, width, min_mm)
+    if sup.style in ("lines", "grid"):
+        if sup.style == "lines":
+            families = [LineFamily(angle, spacing)]
+        else:
+            families = [LineFamily(angle, 2 * spacing), LineFamily(angle + 90.0, 2 * spacing)]
+        region = inset(body, -0.5 * width)
+        chains = _chains(region, families, min_mm)
+        pieces = [Piece(Role.SUPPORT, path, False, width) for path in chains]
+        if sup.outline:
+            pieces += _edges(region, chains, 0.5 * spacing, width, min_mm)
+        return pieces
     if sup.style == "columns":
         cross = LineFamily(angle + 90.0 * (layer.index % 2), solid)
-        return _walled(body, cross, width, s.infill_wall_overlap_ratio, min_mm)
+        return _walled(body, [cross], width, s.infill_wall_overlap_ratio, min_mm)
     if sup.style == "tree":
-        return _walled(body, LineFamily(angle, spacing), width, s.infill_wall_overlap_ratio, min_mm)
+        return _walled(body, [LineFamily(angle, spacing)], width, s.infill_wall_overlap_ratio, min_mm)
     raise ValueError(f"unknown support style {sup.style!r}")
 
 

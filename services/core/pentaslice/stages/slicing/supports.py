@@ -14,7 +14,7 @@ import numpy as np
 
 from pentaslice.geometry.polygons import from_cross_section, offset_section, rings_to_cross_section
 from pentaslice.geometry.tolerance import Tolerance
-from pentaslice.geometry.types import Area, FloatArray
+from pentaslice.geometry.types import Area, FloatArray, IntArray
 from pentaslice.supports import SupportColumns, SupportPlan, TreeBranches
 from pentaslice_contracts.settings import SupportSettings
 
@@ -41,7 +41,10 @@ def support_areas(
     if plan.empty or n == 0:
         return empty
     mids = tops - heights / 2.0
-    body_masks, roof_masks = _column_ranges(plan.columns, tops, mids, settings.interface_layers)
+    last_layer = _LastLayer(tops, heights, settings.z_gap_mm)
+    body_masks, roof_masks = _column_ranges(plan.columns, mids, last_layer, settings.interface_layers)
+    roof_mm = settings.interface_layers * float(np.median(heights))
+    tree_last = last_layer(plan.tree.upper[:, 2] + roof_mm) - settings.interface_layers if len(plan.tree) else None
     lattice = _lattice(plan.columns, settings) if plan.style == "columns" else None
     out: list[tuple[Area, Area]] = []
     cached: tuple[mf.CrossSection, mf.CrossSection] = (mf.CrossSection(), mf.CrossSection())
@@ -54,8 +57,8 @@ def support_areas(
             roof = _cells_section(plan.columns, roof_masks.mask()) if roof_changed else cached[1]
             cached = (body, roof)
         body, roof = cached
-        if plan.style == "tree":
-            body = body + _discs(plan.tree, float(mids[k]), float(tops[k]))
+        if tree_last is not None:
+            body = body + _discs(plan.tree, tree_last, k, float(mids[k]))
         if body.is_empty() and roof.is_empty():
             out.append((Area(), Area()))
             continue
@@ -101,17 +104,37 @@ class _Sweep:
         return (self.count > 0).reshape(self.shape)
 
 
+class _LastLayer:
+    """The last layer support may fill under an overhang, given the overhang's height less the Z gap.
+
+    The part is sectioned at mid-layer, so an overhang at height z first prints in the layer whose
+    mid-plane is above z; that layer's bottom, less the Z gap, is where the support must stop, so
+    the gap is the Z gap whatever z is within its layer.
+    """
+
+    def __init__(self, tops: FloatArray, heights: FloatArray, z_gap_mm: float) -> None:
+        self.tops, self.bottoms, self.mids = tops, tops - heights, tops - heights / 2.0
+        self.gap = z_gap_mm
+
+    def __call__(self, limit_mm: FloatArray) -> IntArray:
+        overhang = np.asarray(limit_mm) + self.gap
+        above = np.searchsorted(self.mids, overhang, side="right")
+        inside = above < len(self.tops)
+        bottom = np.where(inside, self.bottoms[np.minimum(above, len(self.tops) - 1)], self.tops[-1])
+        return np.asarray(np.searchsorted(self.tops, bottom - self.gap + _Z_EPS_MM, side="right") - 1, dtype=np.int64)
+
+
 def _column_ranges(
-    columns: SupportColumns, tops: FloatArray, mids: FloatArray, interface_layers: int
+    columns: SupportColumns, mids: FloatArray, last_layer: _LastLayer, interface_layers: int
 ) -> tuple[_Sweep, _Sweep]:
     """Sweeps of the body and the interface: the layers each column fills.
 
     A column fills a layer when the part below it ends under the layer's mid-plane (where the part
-    is sectioned) and the layer's top stays under the column's top (the overhang minus the Z gap).
-    Its top ``interface_layers`` layers are interface.
+    is sectioned), up to the last layer under its overhang that keeps the Z gap. Its top
+    ``interface_layers`` layers are interface.
     """
     first = np.searchsorted(mids, columns.bottom_mm, side="left")
-    last = np.searchsorted(tops, columns.top_mm + _Z_EPS_MM, side="right") - 1
+    last = last_layer(columns.top_mm)
     roof_first = np.maximum(first, last - interface_layers + 1)
     shape = (int(columns.iy.max()) + 1, int(columns.ix.max()) + 1) if len(columns) else (1, 1)
     flat = columns.iy * shape[1] + columns.ix
@@ -166,16 +189,15 @@ def _lattice(columns: SupportColumns, settings: SupportSettings) -> mf.CrossSect
     return rings_to_cross_section(list(rects), "nonzero")
 
 
-def _discs(tree: TreeBranches, mid_mm: float, top_mm: float) -> mf.CrossSection:
-    """Where a layer cuts the branches: one disc per segment spanning it, at the layer's mid-plane.
+def _discs(tree: TreeBranches, last: IntArray, k: int, mid_mm: float) -> mf.CrossSection:
+    """Where layer ``k`` cuts the branches: one disc per segment spanning it, at the layer's mid-plane.
 
-    A branch ends under its tip: a segment fills the layer only while the layer's top stays under
-    the segment's upper end.
+    A segment fills the layers from the one whose mid-plane is above its lower end up to ``last``
+    (per segment): for a tip, the last layer under the part (or under its interface) that keeps
+    the Z gap.
     """
-    if len(tree) == 0:
-        return mf.CrossSection()
     upper_z, lower_z = tree.upper[:, 2], tree.lower[:, 2]
-    live = np.flatnonzero((lower_z <= mid_mm) & (top_mm <= upper_z + _Z_EPS_MM))
+    live = np.flatnonzero((lower_z <= mid_mm) & (k <= last))
     if len(live) == 0:
         return mf.CrossSection()
     rise = np.maximum(upper_z[live] - lower_z[live], 1e-9)

@@ -77,5 +77,6 @@ def _bridgeable(labels: np.ndarray, count: int, rim: np.ndarray, anchors: np.nda
     reach = ndimage.distance_transform_edt(~anchors)
     farthest = ndimage.maximum(reach, labels, index)
     held_twice = (separate >= 2) | (held_cells >= _ENCLOSED_SHARE * np.maximum(rim_cells, 1))
-    ok[1:] = held_twice & (np.asarray(farthest) <= max_cells / 2.0 + 1.0)
+    # A cell short of half the length: a span right at the limit is supported, not gambled on.
+    ok[1:] = held_twice & (np.asarray(farthest) <= max_cells / 2.0 - 1.0)
     return ok
