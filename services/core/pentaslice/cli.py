@@ -324,8 +324,9 @@ def cmd_orient(args: argparse.Namespace) -> int:
     overrides.update(parse_set(args.set))
     settings = apply_overrides(Settings(), overrides)
     mesh = load_model(_read_sources(args.inputs), settings.load, load_profile("generic-3axis")).mesh
+    supported = settings.support.mode != "none"
     result = choose_orientation(
-        mesh, settings.orient, settings.slice.layer_height_mm, settings.support.overhang_angle_deg
+        mesh, settings.orient, settings.slice.layer_height_mm, settings.support.overhang_angle_deg, supported
     )
     shown = result.candidates if args.top <= 0 else result.candidates[: args.top]
     if args.json:

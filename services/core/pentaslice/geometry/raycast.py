@@ -12,6 +12,7 @@ on a mesh edge (an axis-aligned box's diagonals included), which would count a c
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -26,13 +27,19 @@ _AT_ANGLE_TOLERANCE = 1e-5
 
 
 def frame(direction: FloatArray) -> FloatArray:
-    """(3, 3) float64: rows u, v, d, an orthonormal right-handed frame whose third axis is ``direction``."""
-    d = np.asarray(direction, dtype=np.float64)
-    d = d / np.linalg.norm(d)
-    helper = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    u = np.cross(helper, d)
-    u /= np.linalg.norm(u)
-    return np.array([u, np.cross(d, u), d])
+    """(3, 3) float64: rows u, v, d, an orthonormal right-handed frame whose third axis is ``direction``.
+
+    Plain float arithmetic: np.cross and np.linalg.norm on 3-vectors cost more in call overhead
+    than the orientation stage's casts spend on some small parts.
+    """
+    x, y, z = (float(c) for c in np.asarray(direction, dtype=np.float64).reshape(3))
+    length = math.sqrt(x * x + y * y + z * z)
+    x, y, z = x / length, y / length, z / length
+    # u = helper x d, with helper X unless d is nearly along X.
+    ux, uy, uz = (0.0, -z, y) if abs(x) < 0.9 else (z, 0.0, -x)
+    length = math.sqrt(ux * ux + uy * uy + uz * uz)
+    ux, uy, uz = ux / length, uy / length, uz / length
+    return np.array([[ux, uy, uz], [y * uz - z * uy, z * ux - x * uz, x * uy - y * ux], [x, y, z]])
 
 
 @dataclass(frozen=True)
@@ -145,7 +152,7 @@ def _rasterise(
     (lu, lv), (mu, mv), (hu, hv) = _by_v((au, av), (bu, bv), (cu, cv))
     rows = row_count[keep].astype(np.int64)
     slot = np.repeat(np.arange(len(keep)), rows)
-    v = low_v[keep][slot] + (np.arange(len(slot)) - np.repeat(np.cumsum(rows) - rows, rows))
+    v: FloatArray = np.add(low_v[keep][slot], np.arange(len(slot)) - np.repeat(np.cumsum(rows) - rows, rows))
     long_u = _crossing(lu[slot], lv[slot], hu[slot], hv[slot], v)
     upper = v >= mv[slot]
     short_u = _crossing(

@@ -27,8 +27,8 @@ from pentaslice_contracts.settings import OrientSettings
 _F = TypeVar("_F", bound=np.floating[Any])
 _FLAT_FACES = 8
 """Largest flat faces of the mesh kept for threshold candidates (pairs of them: <= 56 directions)."""
-_FACE_ROWS = 2048
-"""Faces per (faces x directions) block of the per-face objectives: ~2 MB float32 temporaries for
+_FACE_ROWS = 512
+"""Faces per (faces x directions) block of the per-face objectives: ~0.4 MB float32 buffers for
 200 directions stay in cache, several times faster than one block of the whole mesh."""
 
 
@@ -204,24 +204,44 @@ def _face_objectives(
 ) -> tuple[FloatArray, FloatArray]:
     """(k,) support contact mm^2 and (k,) surface error mm^2 of (k, 3) unit directions, on every face.
 
-    bed: (k,) mm, the lowest point along each direction measured from the centre of mass.
+    bed: (k,) mm, the lowest point along each direction measured from the centre of mass. Blocks
+    of faces reuse the same (faces x directions) buffers: fresh megabyte temporaries would each be
+    mapped and zero-filled by the system, which costs as much as the arithmetic.
     """
     contact, surface = np.zeros(len(dirs)), np.zeros(len(dirs))
     limit = np.float32(overhang_limit(overhang_deg))
-    dx, dy, dz = dirs.T.astype(np.float32)
+    axes = dirs.T.astype(np.float32)
     floor = (bed + contact_tol).astype(np.float32)
+    cos_buffer, height_buffer, scratch_buffer = (np.empty((_FACE_ROWS, len(dirs)), np.float32) for _ in range(3))
+    steep_buffer, above_buffer = (np.empty((_FACE_ROWS, len(dirs)), bool) for _ in range(2))
     for start in range(0, len(facts.areas), _FACE_ROWS):
-        rows = slice(start, start + _FACE_ROWS)
-        areas = facts.areas[rows]
-        cos = _dots(facts.normals[rows], dx, dy, dz)
-        above_bed = _dots(facts.centroids[rows], dx, dy, dz) > floor
-        contact += np.einsum("i,ik->k", areas, ((cos < limit) & above_bed).astype(np.float32))
-        # |cos| sin = sqrt(cos^2 (1 - cos^2)), computed in place.
+        areas = facts.areas[start : start + _FACE_ROWS]
+        size = len(areas)
+        cos, height, scratch = cos_buffer[:size], height_buffer[:size], scratch_buffer[:size]
+        steep, above_bed = steep_buffer[:size], above_buffer[:size]
+        _dots_into(facts.normals[start : start + size], axes, cos, scratch)
+        _dots_into(facts.centroids[start : start + size], axes, height, scratch)
+        np.less(cos, limit, out=steep)
+        np.greater(height, floor, out=above_bed)
+        steep &= above_bed
+        contact += np.einsum("i,ik->k", areas, steep.astype(np.float32))
+        # |cos| sin = sqrt(cos^2 - cos^4), in place.
         np.multiply(cos, cos, out=cos)
-        np.subtract(cos, cos * cos, out=cos)
+        np.multiply(cos, cos, out=scratch)
+        np.subtract(cos, scratch, out=cos)
         np.maximum(cos, 0.0, out=cos)
         surface += np.einsum("i,ik->k", areas, np.sqrt(cos, out=cos))
     return contact, surface
+
+
+def _dots_into(
+    points: NDArray[np.float32], axes: NDArray[np.float32], out: NDArray[np.float32], scratch: NDArray[np.float32]
+) -> None:
+    """``out = points @ axes`` for (r, 3) points and (3, k) axes, as three broadcast products (see :func:`_dots`)."""
+    np.multiply(points[:, 0:1], axes[0], out=out)
+    for i in (1, 2):
+        np.multiply(points[:, i : i + 1], axes[i], out=scratch)
+        out += scratch
 
 
 def _dots(points: NDArray[_F], dx: NDArray[_F], dy: NDArray[_F], dz: NDArray[_F]) -> NDArray[_F]:

@@ -26,13 +26,14 @@ from pentaslice_contracts.settings import OrientSettings
 
 INPUT_DIRECTION = np.array([0.0, 0.0, 1.0])
 _REFINE_BEST = 3
-_REFINE_ROUNDS = 2
+_REFINE_ROUNDS = 3
+_REFINE_FALLEN = 2
 _SLOPE_MARGIN = 1e-4
 """Threshold candidates tilt faces this much (in n . d, ~0.01 degree) less than the overhang angle,
 so that they are self-supporting whatever the rounding."""
 _CONE_FACE_SHARE = 0.02
 """Flat faces of at least this share of the surface get threshold-cone candidates."""
-_CONE_STEPS = 24
+_CONE_STEPS = 12
 """Directions around each such face's threshold cone (15 degrees apart)."""
 
 
@@ -136,13 +137,21 @@ def _check(settings: OrientSettings, layer_height_mm: float) -> None:
 
 
 def _refine(search: _Search, tried: FloatArray, scores: list[OrientationScore]) -> list[OrientationScore]:
-    """Rings of six directions around the best few that can stand, at half the spacing, then a
-    quarter; each also turned onto the threshold cone of a large face it makes slightly too steep."""
+    """Rings of six directions around the best few, at half the spacing, then a quarter, an
+    eighth; each also turned onto the threshold cone of a large face it makes slightly too steep.
+
+    The best few are those that can stand and, when supported, the best that cannot: a part
+    balanced on a corner needs little support, and a direction a little further over may need
+    only enough to stand on.
+    """
     settings = search.settings
     added: list[OrientationScore] = []
     angle = spacing_rad(settings.directions) / 2.0
     for _ in range(_REFINE_ROUNDS):
-        best = [s for s in _order(scores + added, settings) if _stands(s, settings)][:_REFINE_BEST]
+        ranked = _order(scores + added, settings)
+        best = [s for s in ranked if _stands(s, settings)][:_REFINE_BEST]
+        if search.supported:
+            best += [s for s in ranked if not _stands(s, settings)][:_REFINE_FALLEN]
         if not best:
             break
         rings = np.vstack([ring_around(s.direction, angle) for s in best])

@@ -4,7 +4,7 @@ Where a layer's solid region lies over neither the layer below nor support (a sp
 stage left open because the part holds it on two sides or all round), skin lines at the usual
 alternating skin angle would cross the gap diagonally, longer than the span and often ending in
 the air. Like PrusaSlicer's ``BridgeDetector``, each span is grown into the material around it
-(its anchors), and lines ``ANGLE_STEP_DEG`` apart in direction are tried on that region: the
+(its anchors), and lines every ``ANGLE_STEP_DEG`` in direction are tried on that region: the
 direction whose lines carry the most length over air with both ends over material wins; among
 directions within ``COVERAGE_TOLERANCE`` of the best, the one whose longest stretch over air is
 shortest (a square hole gets lines parallel to a side, not diagonals). A span no direction
@@ -28,15 +28,20 @@ from pentaslice.stages.paths.hatch import Boundary, boundary, hatch
 from pentaslice.stages.paths.linking import link_zigzag
 from pentaslice.stages.paths.sections import inset, parts, rings
 
+COARSE_STEP_DEG = 10.0
+"""Directions tried first for a bridge's lines, over half a turn; the best is then refined."""
 ANGLE_STEP_DEG = 5.0
-"""Directions tried for a bridge's lines, over half a turn."""
+"""The finest step between the directions tried."""
 COVERAGE_TOLERANCE = 0.05
 """Directions anchoring at least this much less than the best still compete on their longest
 stretch: the scoring lines are a discrete sample, so equally good directions differ by a line or two."""
 MIN_ANCHORED_RATIO = 0.3
 """A span whose best direction anchors less of its length than this at both ends is not a bridge."""
-SCORE_LINES = 60
-"""At least this many scoring lines across a bridge region (closer than the print spacing when small)."""
+SCORE_LINES = 40
+"""Scoring lines across a bridge region's longer side; at least MIN_SCORE_LINES across its shorter one,
+but never closer than half the print spacing. A sample of the lines, not the printed ones: the score is
+a ratio of lengths, and fewer lines are faster."""
+MIN_SCORE_LINES = 8
 NOISE_MM2 = 1e-3
 """Less area over air than this is boolean rounding."""
 LINK_SPACINGS = 2.0
@@ -70,110 +75,164 @@ def opening(section: mf.CrossSection, radius_mm: float) -> mf.CrossSection:
     return inset(inset(section, -radius_mm), radius_mm)
 
 
-def _family(angle_deg: float) -> tuple[FloatArray, FloatArray]:
-    theta = np.radians(angle_deg)
-    return np.array([-np.sin(theta), np.cos(theta)]), np.array([np.cos(theta), np.sin(theta)])
-
-
 @dataclass(frozen=True)
-class _AirLines:
-    """The air cut by one line family: crossings sorted along each scanline, and the length over air
-    accumulated along the scanline up to each crossing."""
+class _Scan:
+    """Where K line families cut a set of rings, all families at once.
 
-    line: np.ndarray
-    key: FloatArray
+    One entry per crossing, sorted by family, scanline, then coordinate along the line, so crossings
+    2j and 2j+1 bound one interval inside the rings: group (c,) int64 = family * stride + scanline
+    (non-negative, sorted), t (c,) float64 mm along the line; before (c,) float64 mm: length inside
+    the rings along the same scanline up to the crossing.
+    """
+
+    group: np.ndarray
+    t: FloatArray
     before: FloatArray
-    along: FloatArray
-    scale: float
-    normal: FloatArray
-    direction: FloatArray
-    spacing: float
-    phase: float
 
 
-def _air_lines(air: Boundary, angle_deg: float, spacing: float, phase: float, reach_mm: float) -> _AirLines:
-    """``reach_mm``: more than any |coordinate| along the lines of the points asked about later."""
-    normal, along = _family(angle_deg)
-    h = hatch(air, angle_deg, spacing, phase, 0.0)
-    t = h.xy @ along
-    scale = 2.0 * (reach_mm + float(np.abs(t).max(initial=0.0)) + 1.0)
-    # in the crossings of one scanline, [2j, 2j+1] is an air interval; its length counts from 2j+1 on
+def _directions(angles_deg: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """(K, 2) normals and (K, 2) directions of the line families."""
+    theta = np.radians(angles_deg)
+    normals = np.stack([-np.sin(theta), np.cos(theta)], axis=1)
+    return normals, np.stack([np.cos(theta), np.sin(theta)], axis=1)
+
+
+def _scan(bnd: Boundary, angles_deg: FloatArray, spacing: float, stride: int, lowest: int, scale: float) -> _Scan:
+    """The rings of ``bnd`` cut by lines at every angle through normal coordinate k * spacing (k >= lowest,
+    scanline k stored as k - lowest; ``stride`` more than the scanlines of one family). Crossings follow
+    ``hatch``'s half-open rule, so every scanline crosses a closed ring an even number of times; they are
+    sorted by the key group * scale + t (|t| < scale / 2)."""
+    normals, along = _directions(angles_deg)
+    k_count = len(angles_deg)
+    v, u = bnd.points @ normals.T, bnd.points @ along.T
+    va, vb, ua, ub = v.ravel(), v[bnd.succ].ravel(), u.ravel(), u[bnd.succ].ravel()
+    k_lo = np.ceil(np.minimum(va, vb) / spacing).astype(np.int64)
+    count = np.maximum(np.ceil(np.maximum(va, vb) / spacing).astype(np.int64) - k_lo, 0)
+    f = np.repeat(np.arange(len(va), dtype=np.int64), count)
+    line = k_lo[f] + (np.arange(len(f), dtype=np.int64) - np.repeat(np.cumsum(count) - count, count))
+    tau = (line * spacing - va[f]) / (vb[f] - va[f])
+    t = ua[f] + tau * (ub[f] - ua[f])
+    group = (f % k_count) * stride + (line - lowest)
+    order = np.argsort(group * scale + t)
+    group, t = group[order], t[order]
     inside = np.zeros(len(t))
     inside[1::2] = t[1::2] - t[0::2]
     total = np.cumsum(inside)
-    first = np.searchsorted(h.line, h.line, side="left")
-    before = total - np.where(first > 0, total[first - 1], 0.0)
-    key = h.line * scale + t
-    return _AirLines(h.line, key, before, t, scale, normal, along, spacing, phase)
+    first = np.searchsorted(group, group, side="left")
+    before = total - np.where(first > 0, total[np.maximum(first - 1, 0)], 0.0)
+    return _Scan(group, t, before)
 
 
-def _where(lines: _AirLines, points: FloatArray) -> tuple[np.ndarray, np.ndarray, FloatArray]:
-    """Per point (on the family's scanlines): over air?, index of the last crossing at or before it on
-    its scanline (-1: none), its coordinate along the line."""
-    line = np.rint((points @ lines.normal - lines.phase) / lines.spacing).astype(np.int64)
-    t = points @ lines.direction
-    last = np.searchsorted(lines.key, line * lines.scale + t, side="right") - 1
-    first = np.searchsorted(lines.line, line, side="left")
-    last = np.where(last >= first, last, -1)
-    return (last >= 0) & ((last - first) % 2 == 0), last, t
+def _inside(scan: _Scan, group: np.ndarray, t: FloatArray, scale: float) -> tuple[np.ndarray, FloatArray]:
+    """Per point given by scanline group and coordinate t (|t| < scale / 2): inside the rings?, and the
+    length inside them along its scanline up to the point."""
+    last = np.searchsorted(scan.group * scale + scan.t, group * scale + t, side="right") - 1
+    first = np.searchsorted(scan.group, group, side="left")
+    found = last >= first
+    at = np.maximum(last, 0)
+    inside = found & ((last - first) % 2 == 0)
+    length = np.where(found, scan.before[at], 0.0) + np.where(inside, t - scan.t[at], 0.0)
+    return inside, length
 
 
-def in_air(air: mf.CrossSection, angle_deg: float, spacing: float, phase: float, points: FloatArray) -> np.ndarray:
-    """(p,) bool: the points ((p, 2) float64 mm, lying on the family's scanlines) over ``air``."""
-    if air.is_empty() or not len(points):
+def _range(points: list[FloatArray], angles_deg: FloatArray, spacing: float) -> tuple[int, int, float]:
+    """(lowest scanline, stride, key scale) covering all ``points`` ((n, 2) float64 mm) at every angle."""
+    normals, along = _directions(angles_deg)
+    pts = np.concatenate(points)
+    v, u = pts @ normals.T, pts @ along.T
+    lowest = int(np.floor(v.min() / spacing)) - 1
+    stride = int(np.ceil(v.max() / spacing)) - lowest + 2
+    return lowest, stride, 2.0 * (float(np.abs(u).max()) + 1.0)
+
+
+def in_air(air: mf.CrossSection, angle_deg: float, spacing: float, points: FloatArray) -> np.ndarray:
+    """(p,) bool: the points ((p, 2) float64 mm, lying on the scanlines at ``angle_deg`` through normal
+    coordinate k * spacing) over ``air``."""
+    air_rings = rings(air)
+    if not air_rings or not len(points):
         return np.zeros(len(points), dtype=bool)
-    reach = float(np.abs(points).max(initial=0.0))
-    inside, _, _ = _where(_air_lines(boundary(rings(air)), angle_deg, spacing, phase, reach), points)
+    angles = np.array([angle_deg])
+    bnd = boundary(air_rings)
+    lowest, stride, scale = _range([bnd.points, points], angles, spacing)
+    normal, along = _directions(angles)
+    group = np.rint(points @ normal[0] / spacing).astype(np.int64) - lowest
+    inside, _ = _inside(_scan(bnd, angles, spacing, stride, lowest, scale), group, points @ along[0], scale)
     return inside
 
 
-def _air_length(lines: _AirLines, a: FloatArray, b: FloatArray) -> tuple[np.ndarray, FloatArray]:
-    """For segments a -> b ((s, 2) each) on the scanlines: (s, 2) bool ends over air, (s,) length over air."""
-    ends_in, ends_last, ends_t = _where(lines, np.concatenate([a, b]))
-    n = len(a)
+@dataclass(frozen=True)
+class _Scores:
+    """Per direction tried (K,): angle (degrees), length over air of the lines anchored at both ends, of
+    all lines, and the longest anchored stretch over air (inf when none)."""
 
-    def covered(k: slice) -> FloatArray:
-        last, t, inside = ends_last[k], ends_t[k], ends_in[k]
-        base = np.where(last >= 0, lines.before[np.maximum(last, 0)], 0.0)
-        since = np.where(inside, t - lines.along[np.maximum(last, 0)], 0.0)
-        out: FloatArray = base + since
-        return out
+    angle: FloatArray
+    covered: FloatArray
+    total: FloatArray
+    longest: FloatArray
 
-    length = np.abs(covered(slice(n, None)) - covered(slice(0, n)))
-    return np.stack([ends_in[:n], ends_in[n:]], axis=1), length
+    def join(self, other: _Scores) -> _Scores:
+        def cat(a: FloatArray, b: FloatArray) -> FloatArray:
+            out: FloatArray = np.concatenate([a, b])
+            return out
+
+        return _Scores(*(cat(a, b) for a, b in zip(self.fields(), other.fields(), strict=True)))
+
+    def fields(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        return self.angle, self.covered, self.total, self.longest
+
+    def choice(self) -> float | None:
+        """The best angle by the module's rule, or None when no direction anchors enough of the span."""
+        best = float(self.covered.max())
+        if best <= 0.0 or best < MIN_ANCHORED_RATIO * float(self.total.max()):
+            return None
+        near = self.covered >= (1.0 - COVERAGE_TOLERANCE) * best
+        return float(self.angle[near][np.argmin(self.longest[near])])
+
+
+def _score(bnd: Boundary, air: Boundary, angles: FloatArray, step: float, min_length_mm: float) -> _Scores:
+    """Lines ``step`` apart at every angle, cut by the region ``bnd`` and measured against ``air``."""
+    lowest, stride, scale = _range([bnd.points, air.points], angles, step)
+    lines = _scan(bnd, angles, step, stride, lowest, scale)
+    inside, upto = _inside(_scan(air, angles, step, stride, lowest, scale), lines.group, lines.t, scale)
+    over_air = upto[1::2] - upto[0::2]
+    family = lines.group[0::2] // stride
+    keep = (lines.t[1::2] - lines.t[0::2] >= max(min_length_mm, 1e-9)) & (over_air > 0.0)
+    anchored = keep & ~inside[0::2] & ~inside[1::2]
+    count = len(angles)
+    total = np.bincount(family[keep], weights=over_air[keep], minlength=count).astype(np.float64)
+    covered = np.bincount(family[anchored], weights=over_air[anchored], minlength=count).astype(np.float64)
+    longest = np.full(count, -np.inf)
+    np.maximum.at(longest, family[anchored], over_air[anchored])
+    longest[~np.isfinite(longest)] = np.inf
+    return _Scores(angles, covered, total, longest)
 
 
 def bridge_angle(
     region: mf.CrossSection, air: mf.CrossSection, spacing_mm: float, min_length_mm: float
 ) -> float | None:
     """Direction (degrees, 0..180) for lines across ``region`` over ``air``, or None when none anchors the
-    span at both ends (see the module notes)."""
-    region_rings = rings(region)
-    if not region_rings or air.is_empty():
+    span at both ends (see the module notes).
+
+    Directions ``COARSE_STEP_DEG`` apart are scored first, then the two ``ANGLE_STEP_DEG`` either side of
+    the best; each pass scores all its directions at once.
+    """
+    region_rings, air_rings = rings(region), rings(air)
+    if not region_rings or not air_rings:
         return None
     x0, y0, x1, y1 = region.bounds()
-    step = min(spacing_mm, max(x1 - x0, y1 - y0) / SCORE_LINES)
-    bnd, air_bnd = boundary(region_rings), boundary(rings(air))
-    reach = float(np.abs(bnd.points).max())
-    angles = np.arange(0.0, 180.0, ANGLE_STEP_DEG)
-    covered = np.zeros(len(angles))
-    longest = np.full(len(angles), np.inf)
-    total = np.zeros(len(angles))
-    for n, angle in enumerate(angles.tolist()):
-        segs = hatch(bnd, angle, step, 0.0, min_length_mm).segments
-        if not len(segs):
-            continue
-        ends, over_air = _air_length(_air_lines(air_bnd, angle, step, 0.0, reach), segs[:, 0], segs[:, 1])
-        anchored = ~ends.any(axis=1) & (over_air > 0.0)
-        total[n] = over_air.sum()
-        if anchored.any():
-            covered[n] = over_air[anchored].sum()
-            longest[n] = over_air[anchored].max()
-    best = covered.max()
-    if best <= 0.0 or best < MIN_ANCHORED_RATIO * total.max():
+    step = min(max(x1 - x0, y1 - y0) / SCORE_LINES, min(x1 - x0, y1 - y0) / MIN_SCORE_LINES)
+    step = max(step, 0.5 * spacing_mm)
+    # scored about the region's centre: small coordinates keep the combined sort keys exact
+    centre = np.array([0.5 * (x0 + x1), 0.5 * (y0 + y1)])
+    bnd = boundary([r - centre for r in region_rings])
+    air_bnd = boundary([r - centre for r in air_rings])
+    coarse = _score(bnd, air_bnd, np.arange(0.0, 180.0, COARSE_STEP_DEG), step, min_length_mm)
+    first = coarse.choice()
+    if first is None:
         return None
-    near = covered >= (1.0 - COVERAGE_TOLERANCE) * best
-    return float(angles[near][np.argmin(longest[near])])
+    around = (first + np.array([-ANGLE_STEP_DEG, ANGLE_STEP_DEG])) % 180.0
+    chosen = coarse.join(_score(bnd, air_bnd, around, step, min_length_mm)).choice()
+    return first if chosen is None else chosen
 
 
 def island_bridges(
@@ -198,14 +257,12 @@ def island_bridges(
         return None
     fill = solid if sparse.is_empty() else solid + sparse
     grown = inset(span, anchor_mm) ^ fill
-    bridges = []
+    bridges: list[Bridge] = []
     for region in parts(grown):
-        x0, y0, x1, y1 = region.bounds()
-        box = mf.CrossSection.square((x1 - x0 + 2 * EDGE_MARGIN_MM, y1 - y0 + 2 * EDGE_MARGIN_MM))
-        local = air ^ box.translate((x0 - EDGE_MARGIN_MM, y0 - EDGE_MARGIN_MM))
-        angle = bridge_angle(region, local, spacing_mm, min_length_mm)
-        if angle is not None:
-            bridges.append(Bridge(region, angle, local))
+        found = _bridge(region, air, spacing_mm, min_length_mm)
+        bridges.extend(
+            [found] if found is not None else _one_by_one(region, span, air, spacing_mm, anchor_mm, min_length_mm)
+        )
     if not bridges:
         return None
     taken = bridges[0].region if len(bridges) == 1 else mf.CrossSection.compose([b.region for b in bridges])
@@ -215,6 +272,42 @@ def island_bridges(
     return BridgedFill(tuple(bridges), rest, left)
 
 
+def _bridge(region: mf.CrossSection, air: mf.CrossSection, spacing_mm: float, min_length_mm: float) -> Bridge | None:
+    """``region`` as one bridge with the air around it, or None when no direction anchors it."""
+    x0, y0, x1, y1 = region.bounds()
+    box = mf.CrossSection.square((x1 - x0 + 2 * EDGE_MARGIN_MM, y1 - y0 + 2 * EDGE_MARGIN_MM))
+    local = air ^ box.translate((x0 - EDGE_MARGIN_MM, y0 - EDGE_MARGIN_MM))
+    angle = bridge_angle(region, local, spacing_mm, min_length_mm)
+    return None if angle is None else Bridge(region, angle, local)
+
+
+def _one_by_one(
+    region: mf.CrossSection,
+    span: mf.CrossSection,
+    air: mf.CrossSection,
+    spacing_mm: float,
+    anchor_mm: float,
+    min_length_mm: float,
+) -> list[Bridge]:
+    """Bridges for the spans of ``region`` one at a time, largest first, each taking what the ones before
+    left of its grown span: spans whose anchor zones meet (the members of a truss meeting at a pillar) need
+    directions of their own, which one direction for the whole region cannot give."""
+    spans = sorted(parts(span ^ region), key=lambda c: -c.area())
+    if len(spans) < 2:
+        return []
+    out: list[Bridge] = []
+    taken = mf.CrossSection()
+    for piece in spans:
+        own = inset(piece, anchor_mm) ^ region
+        if not taken.is_empty():
+            own = own - taken
+        found = _bridge(own, air, spacing_mm, min_length_mm) if own.area() > NOISE_MM2 else None
+        if found is not None:
+            out.append(found)
+            taken = taken + own
+    return out
+
+
 def bridge_lines(bridge: Bridge, spacing_mm: float, min_length_mm: float) -> list[FloatArray]:
     """Straight lines ``spacing_mm`` apart across the bridge region ((n, 2) float64 mm polylines), linked
     into zigzags only by connectors between line ends over material, so none runs along an edge over air."""
@@ -222,5 +315,5 @@ def bridge_lines(bridge: Bridge, spacing_mm: float, min_length_mm: float) -> lis
     h = hatch(bnd, bridge.angle_deg, spacing_mm, 0.0, min_length_mm)
     if not h.keep.any():
         return []
-    anchored = ~in_air(bridge.air, bridge.angle_deg, spacing_mm, 0.0, h.xy)
+    anchored = ~in_air(bridge.air, bridge.angle_deg, spacing_mm, h.xy)
     return [path for _, path in link_zigzag(h, LINK_SPACINGS * spacing_mm, anchored)]

@@ -62,18 +62,42 @@ class SupportLayer:
 NO_SUPPORT = SupportLayer()
 
 
-def _chains(region: mf.CrossSection, families: list[LineFamily], min_mm: float) -> list[FloatArray]:
+@dataclass(frozen=True)
+class _Hatched:
+    """Lines linked into zigzags in a region, and where they meet its outline.
+
+    chains: (n, 2) float64 mm polylines; loops: the region's rings; ring (c,) int64 and arc_mm (c,)
+    float64: the ring and the position along it of every printed line's end.
+    """
+
+    chains: list[FloatArray]
+    loops: list[FloatArray]
+    ring: IntArray
+    arc_mm: FloatArray
+
+
+def _hatched(region: mf.CrossSection, families: list[LineFamily], min_mm: float) -> _Hatched:
     """Every family clipped to ``region`` (where line centres may go) in one hatch pass each, linked
-    into zigzags along the region's boundary: (n, 2) float64 mm polylines."""
+    into zigzags along the region's boundary."""
     region_rings = rings(region)
     if not region_rings:
-        return []
+        return _Hatched([], [], np.zeros(0, dtype=np.int64), np.zeros(0))
     bnd = boundary(region_rings)
     out: list[FloatArray] = []
+    ends_ring: list[IntArray] = []
+    ends_arc: list[FloatArray] = []
     for fam in families:
         h = hatch(bnd, fam.angle_deg, fam.spacing_mm, fam.phase_mm, min_mm)
         out.extend(path for _, path in link_zigzag(h, LINK_SPACINGS * fam.spacing_mm))
-    return out
+        printed = np.repeat(h.keep, 2)
+        ends_ring.append(bnd.ring[h.edge[printed]])
+        ends_arc.append(h.arc_mm[printed])
+    return _Hatched(out, region_rings, np.concatenate(ends_ring), np.concatenate(ends_arc))
+
+
+def _chains(region: mf.CrossSection, families: list[LineFamily], min_mm: float) -> list[FloatArray]:
+    """:func:`_hatched`'s polylines only."""
+    return _hatched(region, families, min_mm).chains
 
 
 def _lines(region: mf.CrossSection, families: list[LineFamily], role: Role, width: float, min_mm: float) -> list[Piece]:
@@ -171,7 +195,7 @@ _EDGE_SAMPLE_MM = 0.5
 """Spacing of the points along a region's outline that are tested for a line near them."""
 
 
-def _edges(region: mf.CrossSection, chains: list[FloatArray], reach: float, width: float, min_mm: float) -> list[Piece]:
+def _edges(hatched: _Hatched, reach: float, width: float, min_mm: float) -> list[Piece]:
     """The stretches of the region's outline farther than ``reach`` from every line, traced.
 
     Lines end on edges that cross them, so those edges are held already; an edge running along the
@@ -179,23 +203,22 @@ def _edges(region: mf.CrossSection, chains: list[FloatArray], reach: float, widt
     those stretches are printed (a whole loop on every layer would cost as much again as the lines).
     They repeat layer after layer wherever the region does, so they stack.
     """
-    loops = rings(region)
+    loops = hatched.loops
     if not loops:
         return []
     dense = [_densified(loop, _EDGE_SAMPLE_MM) for loop in loops]
-    points = np.concatenate(dense)
-    if chains:
-        # One index of every line segment; a "within reach" query touches only the segments nearby.
-        segments = np.concatenate([np.stack([c[:-1], c[1:]], axis=1) for c in chains])
+    points = np.concatenate([d for d, _ in dense])
+    far = ~_near_line_ends(hatched, dense, reach)
+    if hatched.chains and far.any():
+        # The rest against every line segment; a "within reach" query touches only the ones nearby.
+        segments = np.concatenate([np.stack([c[:-1], c[1:]], axis=1) for c in hatched.chains])
         tree = shapely.STRtree(shapely.linestrings(segments))
-        near = tree.query(shapely.points(points), predicate="dwithin", distance=reach)[0]
-        far = np.ones(len(points), dtype=bool)
-        far[near] = False
-    else:
-        far = np.ones(len(points), dtype=bool)
+        candidates = np.flatnonzero(far)
+        near = tree.query(shapely.points(points[candidates]), predicate="dwithin", distance=reach)[0]
+        far[candidates[near]] = False
     pieces: list[Piece] = []
     start = 0
-    for loop in dense:
+    for loop, _ in dense:
         flags = far[start : start + len(loop)]
         start += len(loop)
         for run in _cyclic_runs(flags):
@@ -206,13 +229,40 @@ def _edges(region: mf.CrossSection, chains: list[FloatArray], reach: float, widt
     return pieces
 
 
-def _densified(loop: FloatArray, step_mm: float) -> FloatArray:
-    """The closed ring ``loop`` ((n, 2), first point not repeated) with points at most ``step_mm`` apart."""
+def _near_line_ends(hatched: _Hatched, dense: list[tuple[FloatArray, FloatArray]], reach: float) -> np.ndarray:
+    """(p,) bool: outline samples within ``reach`` along their ring of a line's end (then within reach
+    of the line too, in a straight line); most of an outline is settled here, without geometry."""
+    near = np.zeros(sum(len(d) for d, _ in dense), dtype=bool)
+    if len(hatched.arc_mm) == 0:
+        return near
+    start = 0
+    order = np.lexsort((hatched.arc_mm, hatched.ring))
+    ring, arc = hatched.ring[order], hatched.arc_mm[order]
+    for n, (loop, sample_arc) in enumerate(dense):
+        lo, hi = np.searchsorted(ring, n, side="left"), np.searchsorted(ring, n, side="right")
+        if hi > lo:
+            ends = arc[lo:hi]
+            length = float(sample_arc[-1] + np.linalg.norm(loop[0] - loop[-1]))
+            wrapped = np.concatenate([ends - length, ends, ends + length])  # the ring is closed
+            at = np.searchsorted(wrapped, sample_arc)
+            gap = np.minimum(np.abs(wrapped[np.minimum(at, len(wrapped) - 1)] - sample_arc),
+                             np.abs(sample_arc - wrapped[np.maximum(at - 1, 0)]))  # fmt: skip
+            near[start : start + len(loop)] = gap <= reach
+        start += len(loop)
+    return near
+
+
+def _densified(loop: FloatArray, step_mm: float) -> tuple[FloatArray, FloatArray]:
+    """The closed ring ``loop`` ((n, 2), first point not repeated) with points at most ``step_mm``
+    apart, and each point's distance along the ring from its first point."""
     nxt = np.roll(loop, -1, axis=0)
-    counts = np.maximum(1, np.ceil(np.linalg.norm(nxt - loop, axis=1) / step_mm)).astype(np.int64)
+    length = np.linalg.norm(nxt - loop, axis=1)
+    counts = np.maximum(1, np.ceil(length / step_mm)).astype(np.int64)
     edge = np.repeat(np.arange(len(loop)), counts)
     t = (np.arange(len(edge)) - np.repeat(np.cumsum(counts) - counts, counts)) / np.repeat(counts, counts)
-    return np.asarray(loop[edge] + t[:, None] * (nxt[edge] - loop[edge]), dtype=np.float64)
+    points = np.asarray(loop[edge] + t[:, None] * (nxt[edge] - loop[edge]), dtype=np.float64)
+    arc = (np.cumsum(length) - length)[edge] + t * length[edge]
+    return points, np.asarray(arc, dtype=np.float64)
 
 
 def _cyclic_runs(flags: np.ndarray) -> list[tuple[int, int]]:
@@ -260,11 +310,10 @@ def _body(
             families = [LineFamily(angle, spacing)]
         else:
             families = [LineFamily(angle, 2 * spacing), LineFamily(angle + 90.0, 2 * spacing)]
-        region = inset(body, -0.5 * width)
-        chains = _chains(region, families, min_mm)
-        pieces = [Piece(Role.SUPPORT, path, False, width) for path in chains]
+        hatched = _hatched(inset(body, -0.5 * width), families, min_mm)
+        pieces = [Piece(Role.SUPPORT, path, False, width) for path in hatched.chains]
         if sup.outline:
-            pieces += _edges(region, chains, 0.5 * spacing, width, min_mm)
+            pieces += _edges(hatched, 0.5 * spacing, width, min_mm)
         return pieces
     if sup.style == "columns":
         cross = LineFamily(angle + 90.0 * (layer.index % 2), solid)
