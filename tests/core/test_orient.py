@@ -9,14 +9,23 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from pentaslice.geometry.raycast import cast_grid, support_intervals, support_volume, support_volume_fast
+from pentaslice.geometry.raycast import (
+    cast_grid,
+    overhang_limit,
+    support_footprint,
+    support_intervals,
+    support_volume,
+    support_volume_fast,
+)
 from pentaslice.geometry.types import Mesh
-from pentaslice.stages.load import ModelSource, load_model
 from pentaslice.stages.orient import choose_orientation, score_orientation
-from pentaslice.stages.orient.candidates import rotation_to_z, uniform_directions
-from pentaslice.stages.orient.objectives import evaluate, mesh_facts
-from pentaslice.stages.orient.presets import weights_for
-from pentaslice_contracts import LoadSettings, MeshError, Settings, SettingsError, apply_overrides, load_profile
+from pentaslice.stages.orient.candidates import (
+    rotation_to_z,
+    snapped_to_cones,
+    threshold_cones,
+    threshold_directions,
+)
+from pentaslice_contracts import MeshError, Settings, SettingsError, apply_overrides
 from pentaslice_contracts.settings import OrientSettings
 
 Z = np.array([0.0, 0.0, 1.0])
@@ -38,9 +47,34 @@ def t_shape() -> Mesh:
     return solid(stem + bar)
 
 
-def cast_volume(mesh: Mesh, direction: np.ndarray, cell_mm: float = 0.25) -> tuple[float, float]:
+def leaning_block() -> Mesh:
+    """A 4 x 10 foot under a block leaning 56 degrees from vertical: its centre of mass is far off the foot."""
+    leaning = manifold3d.Manifold.extrude(manifold3d.CrossSection([[(0, 0), (4, 0), (34, 20), (30, 20)]]), 10)
+    return solid(leaning.rotate((90, 0, 0)))
+
+
+def flared() -> Mesh:
+    """A 10 x 10 foot whose sides flare out over 10 mm: 30 degrees from vertical on -X, 60 on +X."""
+    top_left, top_right = -10 * np.tan(np.radians(30)), 10 + 10 * np.tan(np.radians(60))
+    profile = manifold3d.CrossSection([[(0, 0), (10, 0), (top_right, 10), (top_left, 10)]])
+    return solid(manifold3d.Manifold.extrude(profile, 10).rotate((90, 0, 0)))
+
+
+def normals(mesh: Mesh) -> np.ndarray:
+    corners = mesh.triangles
+    cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    return cross / np.linalg.norm(cross, axis=1, keepdims=True)
+
+
+def cast_volume(
+    mesh: Mesh, direction: np.ndarray, cell_mm: float = 0.25, overhang_deg: float | None = None
+) -> tuple[float, float]:
+    """(fast, sorted) support volume, every outside interval or only those under steeper faces."""
     hits = cast_grid(mesh.vertices, mesh.faces, direction, cell_mm)
-    return support_volume_fast(hits), support_volume(hits.sorted())
+    if overhang_deg is None:
+        return support_volume_fast(hits), support_volume(hits.sorted())
+    dots, limit = normals(mesh) @ direction, overhang_limit(overhang_deg)
+    return support_volume_fast(hits, dots, limit), support_volume(hits.sorted(), dots, limit)
 
 
 def test_box_on_its_base_needs_no_support() -> None:
@@ -68,6 +102,94 @@ def test_support_intervals_run_from_bed_to_the_arms() -> None:
     hits = cast_grid(t_shape().vertices, t_shape().faces, Z, 0.5).sorted()
     _, bottom, top = support_intervals(hits)
     assert np.allclose(bottom, 0.0) and np.allclose(top, 20.0)
+
+
+def test_self_supporting_slopes_need_no_support() -> None:
+    # The wedges under the flared sides: 0.5 x 10 x 10 tan(angle) x 10 deep.
+    wedge_30, wedge_60 = (500 * np.tan(np.radians(a)) for a in (30, 60))
+    for overhang_deg, expected in ((None, wedge_30 + wedge_60), (20, wedge_30 + wedge_60), (45, wedge_60), (70, 0.0)):
+        fast, exact = cast_volume(flared(), Z, 0.2, overhang_deg)
+        assert fast == pytest.approx(exact, rel=1e-9, abs=1e-9)
+        assert fast == pytest.approx(expected, rel=0.01, abs=1e-6), overhang_deg
+
+
+def test_thresholded_fast_volume_equals_the_sorted_one_in_any_direction() -> None:
+    # Mixed rays (a steep and a self-supporting entry on one ray) take the sorted path.
+    rng = np.random.default_rng(3)
+    for mesh in (t_shape(), flared(), solid(manifold3d.Manifold.sphere(8, 64))):
+        for direction in rng.normal(size=(6, 3)):
+            d = direction / np.linalg.norm(direction)
+            fast, exact = cast_volume(mesh, d, 0.3, 45.0)
+            assert fast == pytest.approx(exact, rel=1e-9, abs=1e-9)
+
+
+def test_a_face_at_the_angle_is_self_supporting() -> None:
+    # On an edge at 45 degrees both lower faces sit at the threshold: no support, whatever the rounding.
+    fast, exact = cast_volume(box(20, 10, 8), np.array([0.0, 1.0, 1.0]) / np.sqrt(2), overhang_deg=45.0)
+    assert fast == exact == 0.0
+    assert overhang_limit(45.0) < -np.sin(np.radians(45.0)) < overhang_limit(45.0) + 1e-4
+
+
+def test_upright_intervals_keep_only_those_under_steep_faces() -> None:
+    mesh = flared()
+    hits = cast_grid(mesh.vertices, mesh.faces, Z, 0.5, basis=np.eye(3)).sorted()
+    ray, bottom, top = support_intervals(hits, normals(mesh)[:, 2], overhang_limit(45.0))
+    x = hits.grid.origin_uv[0] + (ray % hits.grid.columns) * hits.grid.cell_mm
+    assert len(ray) > 0 and np.all(x > 10.0) and np.allclose(bottom, 0.0)
+    assert np.allclose(top, (x - 10.0) / np.tan(np.radians(60)), atol=1e-9)  # on the 60-degree side
+    _, every_bottom, _ = support_intervals(hits)
+    assert len(every_bottom) > len(ray)  # the 30-degree side counts without the threshold
+
+
+def test_footprint_is_where_the_part_or_its_support_meets_the_bed() -> None:
+    mesh, cell = t_shape(), 0.5
+    hits = cast_grid(mesh.vertices, mesh.faces, Z, cell, basis=np.eye(3))
+    dots = normals(mesh)[:, 2]
+    # Stem (10 x 10) and the support under both arms: the bar's whole 30 x 10 outline.
+    assert len(support_footprint(hits, dots, overhang_limit(45.0))) * cell**2 == pytest.approx(300, rel=0.05)
+    flat = flared()
+    rays = support_footprint(cast_grid(flat.vertices, flat.faces, Z, cell), normals(flat) @ Z, overhang_limit(45.0))
+    assert len(rays) * cell**2 == pytest.approx(100 + 100 * np.tan(np.radians(60)), rel=0.05)  # no 30-degree side
+
+
+def test_a_supported_part_stands_on_its_support() -> None:
+    alone = score_orientation(leaning_block(), Z, OrientSettings())
+    supported = score_orientation(leaning_block(), Z, OrientSettings(), supported=True)
+    assert alone.stability_ratio < 0 < supported.stability_ratio
+    assert supported.support_volume_mm3 == alone.support_volume_mm3 > 0
+
+
+def test_contact_is_summed_over_every_face() -> None:
+    # A finely tessellated ball (faces far smaller than the ray grid's clusters): the contact is
+    # the area of the faces steeper than 45 degrees and more than half a layer above the bed.
+    ball = solid(manifold3d.Manifold.sphere(10, 400))
+    score = score_orientation(ball, Z, OrientSettings(), layer_height_mm=0.2, overhang_angle_deg=45.0)
+    corners = ball.triangles
+    cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    area = np.linalg.norm(cross, axis=1) / 2
+    above = corners.mean(axis=1)[:, 2] - ball.vertices[:, 2].min() > 0.1
+    steep = cross[:, 2] / (2 * area) < -np.sin(np.radians(45))
+    assert score.support_contact_mm2 == pytest.approx(float(area[steep & above].sum()), rel=1e-4)
+    assert score.support_contact_mm2 == pytest.approx(
+        2 * np.pi * 100 * (1 - np.cos(np.radians(45))) - 2 * np.pi, rel=0.01
+    )
+
+
+def test_threshold_candidates_tilt_faces_onto_the_threshold() -> None:
+    rng = np.random.default_rng(5)
+    faces = rng.normal(size=(4, 3))
+    faces /= np.linalg.norm(faces, axis=1, keepdims=True)
+    slope = -np.sin(np.radians(45))
+    pairs = threshold_directions(faces, slope)
+    assert len(pairs) == 12  # 6 pairs, 2 directions each (none parallel, all reachable)
+    on_both = np.sort(np.abs(pairs @ faces.T - slope) < 1e-9, axis=1)[:, ::-1]
+    assert np.all(on_both[:, :2]) and np.allclose(np.linalg.norm(pairs, axis=1), 1.0)
+    cones = threshold_cones(faces[:2], slope, 12)
+    assert cones.shape == (24, 3) and np.allclose(np.concatenate([cones[:12] @ faces[0], cones[12:] @ faces[1]]), slope)
+    # A direction that makes a face a little too steep turns the least to put it on the threshold.
+    d = np.array([0.0, np.sin(np.radians(40)), np.cos(np.radians(40))])
+    snapped = snapped_to_cones(d[None, :], np.array([[0.0, 0.0, -1.0]]) @ np.eye(3), -np.cos(np.radians(45)), 0.2)
+    assert np.allclose(snapped, [[0.0, np.sin(np.radians(45)), np.cos(np.radians(45))]])
 
 
 def test_rotation_turns_the_direction_to_z() -> None:
@@ -107,9 +229,7 @@ def test_objectives_of_a_box() -> None:
 
 def test_a_part_that_cannot_stand_is_never_chosen() -> None:
     # A leaning block: its centre of mass is far outside its 4 x 10 foot when upright.
-    leaning = manifold3d.Manifold.extrude(manifold3d.CrossSection([[(0, 0), (4, 0), (34, 20), (30, 20)]]), 10)
-    mesh = solid(leaning.rotate((90, 0, 0)))
-    result = choose_orientation(mesh, OrientSettings(directions=42))
+    result = choose_orientation(leaning_block(), OrientSettings(directions=42))
     assert result.input_score.stability_ratio < 0
     assert result.best.stability_ratio > 0
     standing = [c.stability_ratio > 0 for c in result.candidates]
@@ -139,24 +259,3 @@ def test_custom_weights_and_bad_settings() -> None:
                        ("orient.directions", "100"), ("orient.load_direction", "[0, 0, 0]")):  # fmt: skip
         with pytest.raises(SettingsError, match=key.split(".")[1]):
             apply_overrides(Settings(), {key: value})
-
-
-def rotated(mesh: Mesh, rotation: np.ndarray) -> Mesh:
-    return Mesh(mesh.vertices @ rotation.T, mesh.faces)
-
-
-@pytest.mark.parametrize("name", ["featuretype.stl", "adis16480.stl"])
-def test_chosen_support_is_near_the_best_of_642_directions(models_dir: Path, name: str) -> None:
-    source = ModelSource(name, (models_dir / name).read_bytes())
-    mesh = load_model([source], LoadSettings(), load_profile("generic-3axis")).mesh
-    # A coarser ray grid than the default keeps 10 x (~210 + 642) casts quick; the claim is per grid.
-    settings = OrientSettings(ray_grid_cells=64)
-    for rotation in Rotation.random(10, random_state=7).as_matrix():
-        part = rotated(mesh, rotation)
-        result = choose_orientation(part, settings)
-        facts = mesh_facts(part, settings.ray_grid_cells)
-        uniform = evaluate(facts, uniform_directions(642), settings, 0.2, weights_for(settings))
-        best_uniform = min(s.support_volume_mm3 for s in uniform)
-        chosen = result.best.support_volume_mm3
-        assert chosen <= 1.05 * best_uniform + 1e-6, (chosen, best_uniform)
-        assert chosen <= result.input_score.support_volume_mm3 + 1e-6

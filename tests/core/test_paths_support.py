@@ -51,8 +51,9 @@ def stack(part: Area, support: Area = NONE, interface: Area = NONE, layers: int 
 
 
 def plan(st: LayerStack, path: dict[str, Any] | None = None, **support: Any) -> Toolpaths:
+    """The pattern alone: outline tracing is off unless asked for (its own test below)."""
     kw = {"infill_density_ratio": 0.0, "top_layers": 0, "bottom_layers": 0, **(path or {})}
-    return plan_paths(st, PathSettings(**kw), support=SupportSettings(**support))
+    return plan_paths(st, PathSettings(**kw), support=SupportSettings(**{"outline": False, **support}))
 
 
 def extrusions(layer: LayerPlan, *roles: Role) -> list[Extrusion]:
@@ -287,3 +288,21 @@ def test_spacing_below_solid_is_raised_to_solid() -> None:
     top = extrusions(tp.layers[0], Role.SUPPORT_INTERFACE)
     _, seg = straight(top, 3.0)
     np.testing.assert_allclose(np.diff(offsets(seg, 0.0)), S, atol=1e-6)
+
+
+def test_outline_traces_the_edges_along_the_lines_that_no_line_comes_near() -> None:
+    # Lines along X every 2.5 mm in a 30 x 9 strip from y = 0.3 to 9.3: the lines at 2.5 and 7.5 lie 2.0
+    # and 1.6 mm from the long edges (half a width inside), so those edges are traced; the short edges
+    # are crossed by every line.
+    strip = area(rect(-15, 0.3, 15, 9.3))
+    traced = extrusions(plan(stack(NONE, strip), style="lines", outline=True).layers[0], Role.SUPPORT)
+    plain = extrusions(plan(stack(NONE, strip), style="lines", outline=False).layers[0], Role.SUPPORT)
+    extra = sum(m.length_mm for m in traced) - sum(m.length_mm for m in plain)
+    assert 2 * 29.6 * 0.9 <= extra <= 2 * 29.6 + 4.0, extra  # both long edges, about their length
+    edge = region(strip).buffer(-0.5 * W, join_style="mitre").boundary
+    samples = shapely.line_interpolate_point(edge, np.linspace(0.0, edge.length, 400))
+    beads = shapely.multilinestrings([shapely.LineString(m.points[:, :2]) for m in traced])
+    # every point of the strip's outline is now within reach (half the spacing) of a support bead
+    assert float(shapely.distance(samples, beads).max()) <= 1.25 + 1e-6
+    untraced = shapely.multilinestrings([shapely.LineString(m.points[:, :2]) for m in plain])
+    assert float(shapely.distance(samples, untraced).max()) > 1.5

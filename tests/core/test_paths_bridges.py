@@ -1,0 +1,223 @@
+"""plan_paths bridges: skin over air runs straight across the span, anchor to anchor, and nothing else changes."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import manifold3d as mf
+import numpy as np
+import pytest
+import shapely
+
+from pentaslice.geometry.polygons import from_cross_section
+from pentaslice.geometry.types import Area, Mesh
+from pentaslice.layers import Layer, LayerStack
+from pentaslice.stages.paths import plan_paths
+from pentaslice.stages.paths.bridges import bridge_angle, in_air
+from pentaslice.stages.paths.hatch import boundary, hatch
+from pentaslice.stages.paths.sections import rings
+from pentaslice.stages.slicing import slice_layers
+from pentaslice.toolpaths import Extrusion, LayerPlan, Role
+from pentaslice_contracts import PathSettings, SliceSettings, SupportSettings
+
+H = 0.2
+ANCHOR = PathSettings().skin_anchor_mm
+
+
+def rect(x0: float, y0: float, x1: float, y1: float) -> np.ndarray:
+    return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], dtype=np.float64)
+
+
+def section(*outers: np.ndarray, holes: tuple[np.ndarray, ...] = ()) -> mf.CrossSection:
+    region = mf.CrossSection([*outers], mf.FillRule.Positive)
+    return region - mf.CrossSection([*holes], mf.FillRule.Positive) if holes else region
+
+
+def area(*outers: np.ndarray, holes: tuple[np.ndarray, ...] = ()) -> Area:
+    return from_cross_section(section(*outers, holes=holes))
+
+
+def stack(below: Area, above: Area, low: int = 5, high: int = 4, support: Area | None = None) -> LayerStack:
+    """``low`` layers of ``below``, then ``high`` of ``above`` (the first of those is layer ``low``);
+    ``support`` in the layers up to two under the first ``above`` layer (one layer of Z gap)."""
+    layers = []
+    for i in range(low + high):
+        held = support if support is not None and i < low - 1 else Area()
+        layers.append(Layer(i, (i + 1) * H, H, below if i < low else above, support=held))
+    return LayerStack(tuple(layers))
+
+
+def plan(st: LayerStack, bridges: bool = True, **support: Any) -> Any:
+    sup = SupportSettings(**support) if support else None
+    return plan_paths(st, PathSettings(), support=sup, bridges=bridges)
+
+
+def skin_segments(layer: LayerPlan) -> np.ndarray:
+    """(s, 2, 2) every straight piece of the layer's skin extrusions (start and end XY)."""
+    pieces = [m.points[:, :2] for m in layer.moves if isinstance(m, Extrusion) and m.role == Role.SKIN]
+    return np.concatenate([np.stack([p[:-1], p[1:]], axis=1) for p in pieces])
+
+
+def directions(segs: np.ndarray) -> np.ndarray:
+    d = segs[:, 1] - segs[:, 0]
+    out: np.ndarray = np.round(np.degrees(np.arctan2(d[:, 1], d[:, 0])) % 180.0, 3) % 180.0
+    return out
+
+
+def over(segs: np.ndarray, hole: shapely.Geometry) -> tuple[np.ndarray, np.ndarray]:
+    """Per segment: its length over ``hole`` (mm) and whether both its ends lie off it."""
+    lines = shapely.linestrings(segs)
+    inside = shapely.length(shapely.intersection(lines, hole))
+    ends_off = ~shapely.intersects(shapely.points(segs[:, 0]), hole) & ~shapely.intersects(
+        shapely.points(segs[:, 1]), hole
+    )
+    return inside, ends_off
+
+
+def same_layer(a: LayerPlan, b: LayerPlan) -> bool:
+    if len(a.moves) != len(b.moves):
+        return False
+    for m, n in zip(a.moves, b.moves, strict=True):
+        if type(m) is not type(n) or getattr(m, "role", None) != getattr(n, "role", None):
+            return False
+        if not np.array_equal(m.points, n.points):
+            return False
+    return True
+
+
+# two 10 x 10 legs 10 mm apart under a 30 x 10 bar: the gap x in (-5, 5) is a bridge
+LEGS = area(rect(-15, -5, -5, 5), rect(5, -5, 15, 5))
+BAR = area(rect(-15, -5, 15, 5))
+GAP = shapely.box(-5, -5, 5, 5)
+
+
+def test_bridge_between_two_legs_runs_straight_from_leg_to_leg() -> None:
+    tp = plan(stack(LEGS, BAR))
+    segs = skin_segments(tp.layers[5])
+    inside, ends_off = over(segs, GAP)
+    crossing = inside > 1e-6
+    # every line over the gap runs across it (along x) in one piece, from one leg to the other
+    assert set(directions(segs[crossing]).tolist()) == {0.0}
+    assert np.all(ends_off[crossing])
+    assert np.all(inside[crossing] == pytest.approx(10.0, abs=1e-6))
+    xs = np.sort(segs[crossing][:, :, 0], axis=1)
+    assert np.all(xs[:, 0] <= -5 - 0.75 * ANCHOR) and np.all(xs[:, 1] >= 5 + 0.75 * ANCHOR)
+    # the gap is filled: the fill region is 10 - 2 * 0.76 mm high, lines one spacing (0.357 mm) apart
+    assert crossing.sum() >= 22
+
+
+def test_bridge_lines_are_linked_only_over_the_legs() -> None:
+    segs = skin_segments(plan(stack(LEGS, BAR)).layers[5])
+    across = directions(segs) != 0.0
+    # connectors and the other skin lines never enter the gap
+    assert np.all(np.abs(segs[across][:, :, 0]) >= 5.0 - 1e-6)
+
+
+def test_only_the_first_layer_over_the_air_changes() -> None:
+    st = stack(LEGS, BAR)
+    with_bridges, without = plan(st), plan(st, bridges=False)
+    for n in range(len(st.layers)):
+        assert same_layer(with_bridges.layers[n], without.layers[n]) == (n != 5), n
+    # the layer's skin away from the bridge keeps its skin angle (45 + 90 on odd layers)
+    segs = skin_segments(with_bridges.layers[5])
+    length = np.linalg.norm(segs[:, 1] - segs[:, 0], axis=1)
+    far = (np.abs(segs[:, :, 0]) >= 5 + ANCHOR + 0.5).all(axis=1) & (length > 1.0)
+    assert far.any() and set(directions(segs[far]).tolist()) == {135.0}
+
+
+def test_bridge_angle_across_two_legs() -> None:
+    # the region lines may use: the gap grown into the legs, inside the bar
+    region = section(rect(-7, -4, 7, 4))
+    air = section(rect(-5, -5, 5, 5))
+    assert bridge_angle(region, air, 0.357, 0.05) == 0.0
+    turned = section(rect(-4, -7, 4, 7))
+    assert bridge_angle(turned, section(rect(-5, -5, 5, 5)), 0.357, 0.05) == 90.0
+
+
+def test_roof_over_a_square_hole_runs_along_a_side_no_longer_than_needed() -> None:
+    plate, hole = rect(-15, -15, 15, 15), rect(-5, -5, 5, 5)
+    tp = plan(stack(area(plate, holes=(hole,)), area(plate)))
+    segs = skin_segments(tp.layers[5])
+    inside, ends_off = over(segs, shapely.Polygon(hole))
+    crossing = inside > 1e-6
+    angles = set(directions(segs[crossing]).tolist())
+    assert angles in ({0.0}, {90.0})
+    assert np.all(ends_off[crossing]) and np.all(inside[crossing] == pytest.approx(10.0, abs=1e-6))
+    length = np.linalg.norm(segs[crossing, 1] - segs[crossing, 0], axis=1)
+    assert length.max() <= 10.0 + 2 * ANCHOR + 0.05
+
+
+def test_l_shaped_opening_is_crossed_by_short_lines() -> None:
+    plate = rect(-10, -10, 30, 30)
+    arms = shapely.union(shapely.box(0, 0, 5, 20), shapely.box(0, 0, 20, 5))
+    hole = np.asarray(arms.exterior.coords)[:-1]
+    hole = hole[::-1] if shapely.is_ccw(arms.exterior) is False else hole
+    tp = plan(stack(area(plate, holes=(hole,)), area(plate)))
+    segs = skin_segments(tp.layers[5])
+    inside, ends_off = over(segs, arms)
+    crossing = inside > 1e-6
+    assert crossing.sum() > 20 and np.all(ends_off[crossing])
+    # across an arm (5 mm, diagonally at most 7.07 mm), never along it (20 mm)
+    assert inside.max() <= 5.0 * np.sqrt(2.0) + 0.1
+
+
+def test_overhang_held_on_one_side_is_not_a_bridge() -> None:
+    st = stack(area(rect(-5, -5, 5, 5)), area(rect(-5, -5, 15, 5)))
+    assert same_layer(plan(st).layers[5], plan(st, bridges=False).layers[5])
+
+
+def test_skin_over_support_is_not_a_bridge() -> None:
+    held = area(rect(-4.4, -5, 4.4, 5))
+    st = stack(LEGS, BAR, support=held)
+    with_bridges, without = plan(st, mode="everywhere"), plan(st, bridges=False, mode="everywhere")
+    assert all(same_layer(a, b) for a, b in zip(with_bridges.layers, without.layers, strict=True))
+    # without support printed, the same span is a bridge again
+    assert not same_layer(plan(st, mode="none").layers[5], plan(st, bridges=False, mode="none").layers[5])
+
+
+def mesh(shape: mf.Manifold) -> Mesh:
+    m = shape.to_mesh()
+    return Mesh(np.asarray(m.vert_properties)[:, :3].astype(np.float64), np.asarray(m.tri_verts).astype(np.int64))
+
+
+def test_part_without_overhangs_plans_the_same_with_and_without_bridges() -> None:
+    # a box with a hole standing on a cone narrowing upwards: every layer rests on the one below
+    shape = mf.Manifold.cylinder(4.0, 8.0, 3.0, 48) + (
+        mf.Manifold.cube((10, 10, 3)) - mf.Manifold.cube((3, 3, 3)).translate((3.5, 3.5, 0))
+    ).translate((-5, -5, 4.0))
+    st = slice_layers(mesh(shape), SliceSettings())
+    a, b = plan(st), plan(st, bridges=False)
+    assert all(same_layer(x, y) for x, y in zip(a.layers, b.layers, strict=True))
+
+
+def test_sliced_bar_on_legs_bridges_its_first_layer() -> None:
+    legs = mf.Manifold.cube((10, 10, 3)).translate((-15, -5, 0)) + mf.Manifold.cube((10, 10, 3)).translate((5, -5, 0))
+    st = slice_layers(mesh(legs + mf.Manifold.cube((30, 10, 1)).translate((-15, -5, 3))), SliceSettings())
+    first = next(n for n, layer in enumerate(st.layers) if layer.bottom_mm >= 3.0 - 1e-6)
+    segs = skin_segments(plan(st).layers[first])
+    inside, ends_off = over(segs, GAP)
+    crossing = inside > 1e-6
+    assert crossing.sum() >= 22 and set(directions(segs[crossing]).tolist()) == {0.0} and np.all(ends_off[crossing])
+
+
+def test_in_air_matches_shapely_on_the_scanlines() -> None:
+    rng = np.random.default_rng(4)
+    air = section(rect(0, 0, 10, 8), rect(12, 0, 15, 3), holes=(rect(2, 2, 5, 5),))
+    shape = shapely.MultiPolygon([shapely.Polygon(r) for r in rings(air) if shapely.LinearRing(r).is_ccw])
+    shape = shapely.difference(shape, shapely.box(2, 2, 5, 5))
+    for angle in (0.0, 30.0, 90.0, 137.0):
+        theta = np.radians(angle)
+        normal, along = np.array([-np.sin(theta), np.cos(theta)]), np.array([np.cos(theta), np.sin(theta)])
+        k = rng.integers(-60, 60, 400)
+        t = rng.uniform(-25, 25, 400)
+        points = k[:, None] * 0.3 * normal + t[:, None] * along
+        expected = shapely.contains_xy(shape, points[:, 0], points[:, 1])
+        assert np.array_equal(in_air(air, angle, 0.3, points), expected), angle
+
+
+def test_in_air_sees_the_ends_of_hatch_lines() -> None:
+    # lines cut by a region reaching past the air on the right: left ends over air, right ends not
+    region = section(rect(0, 0, 10, 4))
+    h = hatch(boundary(rings(region)), 0.0, 0.5, 0.0, 0.05)
+    inside = in_air(section(rect(-1, -1, 6, 5)), 0.0, 0.5, h.xy)
+    assert np.array_equal(inside, h.xy[:, 0] < 5)
