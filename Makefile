@@ -39,6 +39,7 @@ check: install  ## lint, types and the dependency rule
 bench: install  ## side-by-side figures against peer slicers, contour slicing, the service (not part of CI)
 	$(BIN)/python benchmarks/bench_slice.py --models $(MODELS)
 	$(BIN)/python benchmarks/bench_contours.py
+	$(BIN)/python benchmarks/bench_supports.py --models $(MODELS)
 	$(BIN)/python benchmarks/bench_service.py
 
 clean:  ## remove the virtual environment and outputs

@@ -2,12 +2,9 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import manifold3d
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
 from pentaslice.geometry.raycast import (
     cast_grid,
@@ -25,6 +22,7 @@ from pentaslice.stages.orient.candidates import (
     threshold_cones,
     threshold_directions,
 )
+from pentaslice.stages.orient.presets import weights_for
 from pentaslice_contracts import MeshError, Settings, SettingsError, apply_overrides
 from pentaslice_contracts.settings import OrientSettings
 
@@ -63,7 +61,8 @@ def flared() -> Mesh:
 def normals(mesh: Mesh) -> np.ndarray:
     corners = mesh.triangles
     cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-    return cross / np.linalg.norm(cross, axis=1, keepdims=True)
+    unit: np.ndarray = cross / np.linalg.norm(cross, axis=1, keepdims=True)
+    return unit
 
 
 def cast_volume(
@@ -160,35 +159,33 @@ def test_a_supported_part_stands_on_its_support() -> None:
 
 
 def test_contact_is_summed_over_every_face() -> None:
-    # A finely tessellated ball (faces far smaller than the ray grid's clusters): the contact is
-    # the area of the faces steeper than 45 degrees and more than half a layer above the bed.
-    ball = solid(manifold3d.Manifold.sphere(10, 400))
-    score = score_orientation(ball, Z, OrientSettings(), layer_height_mm=0.2, overhang_angle_deg=45.0)
+    # A coarse ray grid clusters the cast copy of this ball to a seventh of its faces; the contact
+    # (area of the faces steeper than 45 degrees, more than half a layer above the bed) uses them all.
+    ball = solid(manifold3d.Manifold.sphere(10, 200))
+    score = score_orientation(ball, Z, OrientSettings(ray_grid_cells=16), layer_height_mm=0.2, overhang_angle_deg=45.0)
     corners = ball.triangles
     cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
     area = np.linalg.norm(cross, axis=1) / 2
     above = corners.mean(axis=1)[:, 2] - ball.vertices[:, 2].min() > 0.1
     steep = cross[:, 2] / (2 * area) < -np.sin(np.radians(45))
     assert score.support_contact_mm2 == pytest.approx(float(area[steep & above].sum()), rel=1e-4)
-    assert score.support_contact_mm2 == pytest.approx(
-        2 * np.pi * 100 * (1 - np.cos(np.radians(45))) - 2 * np.pi, rel=0.01
-    )
+    cap = 2 * np.pi * 10 * (10 * (1 - np.cos(np.radians(45))) - 0.1)  # the zone between 0.1 mm and 45 degrees
+    assert score.support_contact_mm2 == pytest.approx(cap, rel=0.01)
 
 
 def test_threshold_candidates_tilt_faces_onto_the_threshold() -> None:
-    rng = np.random.default_rng(5)
-    faces = rng.normal(size=(4, 3))
+    faces = np.array([[0.3, 0.0, -1.0], [0.0, 0.4, -1.0], [-0.2, -0.3, -1.0], [0.5, 0.5, -1.0]])
     faces /= np.linalg.norm(faces, axis=1, keepdims=True)
     slope = -np.sin(np.radians(45))
     pairs = threshold_directions(faces, slope)
-    assert len(pairs) == 12  # 6 pairs, 2 directions each (none parallel, all reachable)
+    assert len(pairs) == 12  # 6 pairs less than 90 degrees apart: 2 directions each
     on_both = np.sort(np.abs(pairs @ faces.T - slope) < 1e-9, axis=1)[:, ::-1]
     assert np.all(on_both[:, :2]) and np.allclose(np.linalg.norm(pairs, axis=1), 1.0)
     cones = threshold_cones(faces[:2], slope, 12)
     assert cones.shape == (24, 3) and np.allclose(np.concatenate([cones[:12] @ faces[0], cones[12:] @ faces[1]]), slope)
     # A direction that makes a face a little too steep turns the least to put it on the threshold.
     d = np.array([0.0, np.sin(np.radians(40)), np.cos(np.radians(40))])
-    snapped = snapped_to_cones(d[None, :], np.array([[0.0, 0.0, -1.0]]) @ np.eye(3), -np.cos(np.radians(45)), 0.2)
+    snapped = snapped_to_cones(d[None, :], np.array([[0.0, 0.0, -1.0]]), -np.cos(np.radians(45)), 0.2)
     assert np.allclose(snapped, [[0.0, np.sin(np.radians(45)), np.cos(np.radians(45))]])
 
 

@@ -17,7 +17,7 @@ from pentaslice.stages.paths.bridges import bridge_angle, in_air
 from pentaslice.stages.paths.hatch import boundary, hatch
 from pentaslice.stages.paths.sections import rings
 from pentaslice.stages.slicing import slice_layers
-from pentaslice.toolpaths import Extrusion, LayerPlan, Role
+from pentaslice.toolpaths import Extrusion, LayerPlan, Role, Travel
 from pentaslice_contracts import PathSettings, SliceSettings, SupportSettings
 
 H = 0.2
@@ -78,9 +78,13 @@ def same_layer(a: LayerPlan, b: LayerPlan) -> bool:
     if len(a.moves) != len(b.moves):
         return False
     for m, n in zip(a.moves, b.moves, strict=True):
-        if type(m) is not type(n) or getattr(m, "role", None) != getattr(n, "role", None):
-            return False
-        if not np.array_equal(m.points, n.points):
+        if isinstance(m, Extrusion) and isinstance(n, Extrusion):
+            if m.role != n.role or not np.array_equal(m.points, n.points):
+                return False
+        elif isinstance(m, Travel) and isinstance(n, Travel):
+            if m.retract != n.retract or not np.array_equal(m.to, n.to):
+                return False
+        else:
             return False
     return True
 
@@ -149,9 +153,8 @@ def test_roof_over_a_square_hole_runs_along_a_side_no_longer_than_needed() -> No
 
 def test_l_shaped_opening_is_crossed_by_short_lines() -> None:
     plate = rect(-10, -10, 30, 30)
-    arms = shapely.union(shapely.box(0, 0, 5, 20), shapely.box(0, 0, 20, 5))
+    arms = shapely.geometry.polygon.orient(shapely.union(shapely.box(0, 0, 5, 20), shapely.box(0, 0, 20, 5)))
     hole = np.asarray(arms.exterior.coords)[:-1]
-    hole = hole[::-1] if shapely.is_ccw(arms.exterior) is False else hole
     tp = plan(stack(area(plate, holes=(hole,)), area(plate)))
     segs = skin_segments(tp.layers[5])
     inside, ends_off = over(segs, arms)
@@ -181,12 +184,14 @@ def mesh(shape: mf.Manifold) -> Mesh:
 
 
 def test_part_without_overhangs_plans_the_same_with_and_without_bridges() -> None:
-    # a box with a hole standing on a cone narrowing upwards: every layer rests on the one below
-    shape = mf.Manifold.cylinder(4.0, 8.0, 3.0, 48) + (
-        mf.Manifold.cube((10, 10, 3)) - mf.Manifold.cube((3, 3, 3)).translate((3.5, 3.5, 0))
-    ).translate((-5, -5, 4.0))
+    # a plate, a block with a hole down to the plate, a cone narrowing upwards: every layer rests on the
+    # one below, and the skins (the plate's and the block's tops, the hole's floor) are all over material
+    block = mf.Manifold.cube((12, 12, 3)).translate((-6, -6, 2)) - mf.Manifold.cube((2.5, 2.5, 3)).translate((3, 3, 2))
+    shape = mf.Manifold.cube((20, 20, 2)).translate((-10, -10, 0)) + block
+    shape = shape + mf.Manifold.cylinder(3.0, 4.0, 2.0, 48).translate((0, 0, 5))
     st = slice_layers(mesh(shape), SliceSettings())
     a, b = plan(st), plan(st, bridges=False)
+    assert len(st.layers) == 40
     assert all(same_layer(x, y) for x, y in zip(a.layers, b.layers, strict=True))
 
 
@@ -202,9 +207,11 @@ def test_sliced_bar_on_legs_bridges_its_first_layer() -> None:
 
 def test_in_air_matches_shapely_on_the_scanlines() -> None:
     rng = np.random.default_rng(4)
-    air = section(rect(0, 0, 10, 8), rect(12, 0, 15, 3), holes=(rect(2, 2, 5, 5),))
-    shape = shapely.MultiPolygon([shapely.Polygon(r) for r in rings(air) if shapely.LinearRing(r).is_ccw])
-    shape = shapely.difference(shape, shapely.box(2, 2, 5, 5))
+    # edges off the scanlines (k * 0.3 mm): there the two tests may differ on which side a point is
+    air = section(rect(0.01, 0.01, 10, 8.01), rect(12, 0.01, 15, 3.01), holes=(rect(2, 2.01, 5, 5.01),))
+    shape = shapely.difference(
+        shapely.union(shapely.box(0.01, 0.01, 10, 8.01), shapely.box(12, 0.01, 15, 3.01)), shapely.box(2, 2.01, 5, 5.01)
+    )
     for angle in (0.0, 30.0, 90.0, 137.0):
         theta = np.radians(angle)
         normal, along = np.array([-np.sin(theta), np.cos(theta)]), np.array([np.cos(theta), np.sin(theta)])

@@ -6,8 +6,9 @@ looking against it enters. Support is needed in every outside interval of a ray 
 inside interval (down to the bed, the lowest point of the mesh along ``d``); with an overhang
 threshold, only in those below an entering face steeper than it (:func:`support_intervals`).
 
-The grid is offset by irrational fractions of a cell so that ray centres almost never fall exactly
-on a mesh edge (an axis-aligned box's diagonals included), which would count a crossing twice.
+A ray centre exactly on an edge shared by two faces crosses one of them, not both or neither (see
+:func:`_rasterise`). The grid is also offset by irrational fractions of a cell so that centres
+almost never fall exactly on a vertex or an edge (an axis-aligned box's diagonals included).
 """
 
 from __future__ import annotations
@@ -66,7 +67,9 @@ class GridHits:
         """The hits ordered by ray then depth, with each ray's slice."""
         order = np.lexsort((self.depth, self.cell))
         cell = self.cell[order]
-        rays, starts = np.unique(cell, return_index=True)
+        # Each ray's first hit in the sorted order (np.unique would hash them all again).
+        starts = np.flatnonzero(np.diff(cell, prepend=-1))
+        rays = cell[starts]
         face = self.face[order] if len(self.face) == len(order) else self.face
         return SortedHits(rays, np.append(starts, len(cell)), self.depth[order], self.leaving[order], self, face)
 
@@ -242,14 +245,26 @@ def support_volume_fast(hits: GridHits, entry_normal_dot: FloatArray | None = No
         volume += float((top[every] - hits.bed_mm - within[every]).sum())
     mixed = (steep_entries > 0) & (steep_entries < entries)
     if mixed.any():
-        own = mixed[hits.cell]
-        part = GridHits(
-            hits.cell[own], hits.depth[own], hits.leaving[own], hits.bed_mm, hits.columns, hits.rows,
-            hits.cell_mm, hits.face[own], hits.origin_uv,
-        )  # fmt: skip
-        _, bottom, top_mm = support_intervals(part.sorted(), entry_normal_dot, limit)
+        own = np.flatnonzero(mixed[hits.cell])
+        _, bottom, top_mm = support_intervals(_sorted_subset(hits, own), entry_normal_dot, limit)
         volume += float((top_mm - bottom).sum())
     return max(0.0, volume * hits.cell_mm**2)
+
+
+def _sorted_subset(hits: GridHits, own: IntArray) -> SortedHits:
+    """The hits ``own`` ordered by ray then depth, like :meth:`GridHits.sorted` (ties in any order).
+
+    One argsort of ``ray x span + depth`` (float64 keeps ~1e-8 mm of depth for 10^5 rays) rather
+    than a two-key lexsort: several times faster.
+    """
+    cell, depth = hits.cell[own], hits.depth[own]
+    low = float(depth.min())
+    span = 2.0 * (float(depth.max()) - low) + 1.0
+    order = np.argsort(cell * span + (depth - low))
+    cell = cell[order]
+    starts = np.flatnonzero(np.diff(cell, prepend=-1))
+    part = GridHits(cell, depth[order], hits.leaving[own][order], hits.bed_mm, hits.columns, hits.rows, hits.cell_mm)
+    return SortedHits(cell[starts], np.append(starts, len(cell)), part.depth, part.leaving, part, hits.face[own][order])
 
 
 def support_intervals(
@@ -298,7 +313,9 @@ def support_footprint(hits: GridHits, entry_normal_dot: FloatArray | None = None
     entering = (
         ~hits.leaving if entry_normal_dot is None else _steep_entries(hits.face, hits.leaving, entry_normal_dot, limit)
     )
-    return np.unique(hits.cell[entering & (hits.depth == lowest[hits.cell])])
+    standing = np.zeros(hits.columns * hits.rows, dtype=bool)
+    standing[hits.cell[entering & (hits.depth == lowest[hits.cell])]] = True
+    return np.flatnonzero(standing)
 
 
 def support_volume(hits: SortedHits, entry_normal_dot: FloatArray | None = None, limit: float = 0.0) -> float:

@@ -1,4 +1,4 @@
-"""Candidate build directions: a uniform sphere, the convex hull's largest flat faces, refinement."""
+"""Candidate build directions: uniform, the largest hull faces, large faces tilted onto the overhang threshold."""
 
 from __future__ import annotations
 
@@ -126,12 +126,16 @@ def ring_around(direction: FloatArray, angle_rad: float, count: int = 6) -> Floa
 
 def without_repeats(directions: FloatArray, known: FloatArray | None = None) -> FloatArray:
     """The directions less than a quarter degree from an earlier one (or from ``known``) dropped, order kept."""
-    kept: list[FloatArray] = [] if known is None else list(known)
-    first_new = len(kept)
-    for direction in directions:
-        if not kept or float(np.max(np.asarray(kept) @ direction)) < _SAME_DIRECTION_COS:
-            kept.append(direction)
-    return np.asarray(kept[first_new:], dtype=np.float64).reshape(-1, 3)
+    directions = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+    fresh = np.ones(len(directions), dtype=bool)
+    if known is not None and len(known) and len(directions):
+        fresh = np.max(directions @ np.asarray(known).T, axis=1) < _SAME_DIRECTION_COS
+    similar = directions @ directions.T >= _SAME_DIRECTION_COS
+    kept: list[int] = []
+    for i in np.flatnonzero(fresh):
+        if not kept or not similar[i, kept].any():
+            kept.append(int(i))
+    return directions[kept]
 
 
 def rotation_to_z(direction: FloatArray) -> FloatArray:

@@ -13,13 +13,15 @@ class OrientationScore:
 
     direction: (3,) float64 unit vector in the input's frame that becomes +Z; rotation: (3, 3)
     float64 turning the part (about its centre) so that it does. support_volume_mm3: ray-cast
-    volume between the bed and overhanging parts. support_contact_mm2: area of downward faces
-    tilted past the overhang angle, not on the bed. build_time_s: layers x per-layer overhead +
-    (part + extruded support volume) / volumetric flow. surface_error_mm2: sum of face area x
+    volume between the bed (or the part) and the faces tilted past the overhang angle from
+    vertical, the support stage's rule (self-supporting slopes need none). support_contact_mm2:
+    area of those faces, not on the bed, summed over every face. build_time_s: layers x per-layer
+    overhead + (part + extruded support volume) / volumetric flow. surface_error_mm2: sum of face area x
     |cos| x |sin| of the face's angle to the build direction (the cusp a layer of height h leaves
     is h x that share; flat and vertical faces have none). stability_ratio: signed distance of the
-    centre of mass inside the convex hull of the bed contact over the radius of a disc of the same
-    area; 0 on the edge, < 0 outside or when the contact is a point or a line (cannot stand).
+    centre of mass inside the convex hull of the bed contact (and, when supported, of where its
+    support stands on the bed) over the radius of a disc of the same area; 0 on the edge, < 0
+    outside or when the contact is a point or a line (cannot stand).
     strength_penalty: |load . direction| (0 without a load direction). score: the preset's
     weighted sum of the normalised objectives, lower is better.
     """

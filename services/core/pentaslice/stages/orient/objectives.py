@@ -26,7 +26,7 @@ from pentaslice_contracts.settings import OrientSettings
 
 _F = TypeVar("_F", bound=np.floating[Any])
 _FLAT_FACES = 8
-"""Largest flat faces of the mesh kept for threshold candidates (pairs of them: <= 56 directions)."""
+"""Largest flat faces of the mesh kept for threshold candidates (the stage uses those large enough)."""
 _FACE_ROWS = 512
 """Faces per (faces x directions) block of the per-face objectives: ~0.4 MB float32 buffers for
 200 directions stay in cache, several times faster than one block of the whole mesh."""
@@ -118,7 +118,7 @@ def _face_geometry(corners: FloatArray) -> tuple[FloatArray, FloatArray, FloatAr
 def support_volumes(
     facts: MeshFacts, directions: FloatArray, overhang_angle_deg: float
 ) -> tuple[FloatArray, list[FloatArray]]:
-    """The ray-cast support of each unit direction ((k, 3) float64), as the support stage finds it.
+    """The ray-cast support of each unit direction ((k, 3) float64), by the support stage's rule.
 
     Returns ((k,) float64 mm^3 of support, and per direction the (p, 2) float64 mm (u, v) points,
     in :func:`frame`'s plane, that outline where the part or its support stands on the bed: each

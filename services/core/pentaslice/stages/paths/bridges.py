@@ -4,7 +4,7 @@ Where a layer's solid region lies over neither the layer below nor support (a sp
 stage left open because the part holds it on two sides or all round), skin lines at the usual
 alternating skin angle would cross the gap diagonally, longer than the span and often ending in
 the air. Like PrusaSlicer's ``BridgeDetector``, each span is grown into the material around it
-(its anchors), and lines every ``ANGLE_STEP_DEG`` in direction are tried on that region: the
+(its anchors), and lines in directions ``ANGLE_STEP_DEG`` apart are tried on that region: the
 direction whose lines carry the most length over air with both ends over material wins; among
 directions within ``COVERAGE_TOLERANCE`` of the best, the one whose longest stretch over air is
 shortest (a square hole gets lines parallel to a side, not diagonals). A span no direction
@@ -28,7 +28,7 @@ from pentaslice.stages.paths.hatch import Boundary, boundary, hatch
 from pentaslice.stages.paths.linking import link_zigzag
 from pentaslice.stages.paths.sections import inset, parts, rings
 
-COARSE_STEP_DEG = 10.0
+COARSE_STEP_DEG = 15.0
 """Directions tried first for a bridge's lines, over half a turn; the best is then refined."""
 ANGLE_STEP_DEG = 5.0
 """The finest step between the directions tried."""
@@ -171,14 +171,12 @@ class _Scores:
     longest: FloatArray
 
     def join(self, other: _Scores) -> _Scores:
-        def cat(a: FloatArray, b: FloatArray) -> FloatArray:
-            out: FloatArray = np.concatenate([a, b])
-            return out
-
-        return _Scores(*(cat(a, b) for a, b in zip(self.fields(), other.fields(), strict=True)))
-
-    def fields(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-        return self.angle, self.covered, self.total, self.longest
+        return _Scores(
+            np.concatenate([self.angle, other.angle]),
+            np.concatenate([self.covered, other.covered]),
+            np.concatenate([self.total, other.total]),
+            np.concatenate([self.longest, other.longest]),
+        )
 
     def choice(self) -> float | None:
         """The best angle by the module's rule, or None when no direction anchors enough of the span."""
@@ -213,8 +211,8 @@ def bridge_angle(
     """Direction (degrees, 0..180) for lines across ``region`` over ``air``, or None when none anchors the
     span at both ends (see the module notes).
 
-    Directions ``COARSE_STEP_DEG`` apart are scored first, then the two ``ANGLE_STEP_DEG`` either side of
-    the best; each pass scores all its directions at once.
+    Directions ``COARSE_STEP_DEG`` apart are scored first, then those ``ANGLE_STEP_DEG`` apart between the
+    best and its neighbours; each pass scores all its directions at once.
     """
     region_rings, air_rings = rings(region), rings(air)
     if not region_rings or not air_rings:
@@ -230,7 +228,7 @@ def bridge_angle(
     first = coarse.choice()
     if first is None:
         return None
-    around = (first + np.array([-ANGLE_STEP_DEG, ANGLE_STEP_DEG])) % 180.0
+    around = (first + np.array([-2.0, -1.0, 1.0, 2.0]) * ANGLE_STEP_DEG) % 180.0
     chosen = coarse.join(_score(bnd, air_bnd, around, step, min_length_mm)).choice()
     return first if chosen is None else chosen
 

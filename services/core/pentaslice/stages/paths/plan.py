@@ -11,7 +11,7 @@ import numpy as np
 from pentaslice.geometry.tolerance import DEFAULT_TOLERANCE, Tolerance
 from pentaslice.geometry.types import FloatArray
 from pentaslice.layers import Layer, LayerStack
-from pentaslice.stages.paths.bridges import NOISE_MM2, bridge_lines, island_bridges
+from pentaslice.stages.paths.bridges import bridge_lines, island_bridges
 from pentaslice.stages.paths.infill import Owned, infill_lines, skin_lines
 from pentaslice.stages.paths.island import IslandPlan, plan_island
 from pentaslice.stages.paths.moves import LayerFrame, layer_moves, outline_edges
@@ -112,14 +112,16 @@ def _with_bridges(
     holding = [k for k, island in enumerate(islands) if not island.solid.is_empty()]
     if n == 0 or not holding:
         return islands
+    # a span narrower than two widths is no bridge (island_bridges drops it): it holds a disc that wide
+    least = np.pi * width * width
     solids = [islands[k].solid for k in holding]
     span = (solids[0] if len(solids) == 1 else mf.CrossSection.compose(solids)) - under.coarse[n - 1]
-    if span.area() <= NOISE_MM2:
+    if span.area() < least:
         return islands
     support = under.support_under(n)
     if support is not None:
         span = span - support
-        if span.area() <= NOISE_MM2:
+        if span.area() < least:
             return islands
     air = under.coarse[n] - under.coarse[n - 1]
     if support is not None:
@@ -129,7 +131,7 @@ def _with_bridges(
     for k in holding:
         island = islands[k]
         own = span if len(holding) == 1 else span ^ island.solid
-        if own.area() <= NOISE_MM2:
+        if own.area() < least:
             continue
         found = island_bridges(island.solid, island.sparse, own, air, width, spacing, anchor, s.min_feature_mm)
         if found is not None:
