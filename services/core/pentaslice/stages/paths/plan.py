@@ -85,17 +85,16 @@ class _Under:
         return self._held[j]
 
     def support_under(self, n: int) -> mf.CrossSection | None:
-        """The support holding layer ``n`` up, or None when there is none."""
+        """The support holding layer ``n`` up (its top at most ``z_gap_mm`` under the layer), or None."""
         if self.support is None:
             return None
-        lowest = self.layers[n].bottom_mm - self.support.z_gap_mm - 1e-3
+        lowest = self.layers[n].bottom_mm - self.support.z_gap_mm - 1e-3  # 1 um: rounding of the heights
         found = []
         for j in range(n - 1, -1, -1):
             if self.layers[j].z_mm < lowest:
                 break
             if not (self.layers[j].support.is_empty and self.layers[j].support_interface.is_empty):
                 found.append(self._support_at(j))
-        found = [f for f in found if not f.is_empty()]
         if not found:
             return None
         return found[0] if len(found) == 1 else mf.CrossSection.compose(found)
