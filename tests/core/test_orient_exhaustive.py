@@ -3,6 +3,10 @@
 The issue's claim: for featuretype.stl and adis16480.stl, each turned by 10 random rotations, the
 chosen orientation needs at most 5 % more support than the best of the 642 uniform directions
 scored exhaustively with the same objective, and never more than the input orientation.
+
+Support counts only under faces steeper than the overhang angle, so the least support is often
+found with the part on an edge or a corner; such a part stands on its support (supported=True),
+and the best of the 642 is taken over the directions the stage accepts: those it can stand in.
 """
 
 from __future__ import annotations
@@ -51,10 +55,10 @@ def test_chosen_support_is_within_5_percent_of_the_best_of_642(models_dir: Path,
     standing = [s.support_volume_mm3 for s in every if s.stability_ratio > SETTINGS.min_stability_ratio]
     assert standing, "no uniform direction stands: the comparison would be empty"
     best = min(standing)
-    # Near-zero cases: the cast resolves support in rays of one cell's cross-section, so one ray's
-    # worth of support the whole height of the part (cell^2 x diameter, ~0.1 % of these parts'
-    # volume) is below its resolution.
-    slack = facts.cell_mm**2 * facts.diameter_mm
+    # For near-zero cases: the cast counts support in rays of one cell's cross-section, and one ray
+    # a tenth of the part tall (cell^2 x diameter / 10: 4-52 mm^3 here, 0.014-0.027 % of the part's
+    # volume) is about its resolution. It only matters where the best needs almost no support.
+    slack = facts.cell_mm**2 * facts.diameter_mm / 10
     chosen = result.best.support_volume_mm3
     assert chosen <= 1.05 * best + slack, (chosen, best, np.round(result.best.direction, 4).tolist())
     assert chosen <= result.input_score.support_volume_mm3 + slack

@@ -34,7 +34,7 @@ so that they are self-supporting whatever the rounding."""
 _CONE_FACE_SHARE = 0.02
 """Flat faces of at least this share of the surface get threshold-cone candidates."""
 _CONE_STEPS = 12
-"""Directions around each such face's threshold cone (15 degrees apart)."""
+"""Directions around each such face's threshold cone (30 degrees apart; refinement turns others onto it)."""
 
 
 @dataclass(frozen=True)
@@ -119,7 +119,10 @@ def score_orientation(
     overhang_angle_deg: float = 45.0,
     supported: bool = False,
 ) -> OrientationScore:
-    """Every objective of one build direction ((3,) in the input's frame): a user's own choice."""
+    """Every objective of one build direction ((3,) in the input's frame): a user's own choice.
+
+    overhang_angle_deg and supported as for :func:`choose_orientation`.
+    """
     _check(settings, layer_height_mm)
     d = np.asarray(direction, dtype=np.float64).reshape(-1)
     if d.shape != (3,) or not np.all(np.isfinite(d)) or float(np.linalg.norm(d)) < 1e-9:
@@ -180,6 +183,6 @@ def _ranked(
     if not _stands(ranked[0], settings):
         raise MeshError(
             f"the part cannot stand in any of the {len(ranked)} directions tried: its centre of mass is never"
-            " over its bed contact; add a flat base or a brim-like foot"
+            " over what it rests on; add a flat base or a brim-like foot"
         )
     return OrientationResult(best=ranked[0], candidates=tuple(ranked), input_score=input_score)
