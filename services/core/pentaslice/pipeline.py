@@ -63,6 +63,7 @@ def _orient(job: Job, values: Mapping[str, Any], progress: Progress | None) -> d
         s.slice.layer_height_mm,
         s.support.overhang_angle_deg,
         first_layer_mm=s.slice.first_layer_height_mm,
+        supported=s.support.mode != "none",
     )
     return {"model": oriented.model, "orientation": list(oriented.orientation)}
 

@@ -279,8 +279,18 @@ def support_intervals(
     face with ``entry_normal_dot < limit`` are kept: ``limit = overhang_limit(angle)`` keeps those
     under overhangs steeper than the threshold, so self-supporting slopes get none.
     """
-    depth, leaving = hits.depth, hits.leaving
+    gap, below, _ = entry_stretches(hits, entry_normal_dot, limit)
     ray_of_hit = np.repeat(np.arange(len(hits.rays)), np.diff(hits.starts))
+    return hits.rays[ray_of_hit[gap]], below[gap], hits.depth[gap]
+
+
+def entry_stretches(
+    hits: SortedHits, entry_normal_dot: FloatArray | None = None, limit: float = 0.0
+) -> tuple[np.ndarray, FloatArray, np.ndarray]:
+    """Which hits have a stretch of air needing support below them, per hit: (needs (k,) bool,
+    below (k,) mm the depth the stretch starts from, first (k,) bool the ray's lowest hit, whose
+    stretch starts on the bed). ``entry_normal_dot``/``limit`` as in :func:`support_intervals`."""
+    depth, leaving = hits.depth, hits.leaving
     first = np.zeros(len(depth), dtype=bool)
     first[hits.starts[:-1]] = True
     below = np.where(first, hits.grid.bed_mm, np.roll(depth, 1))
@@ -288,7 +298,7 @@ def support_intervals(
     gap = entry & (depth - below > 0)
     if entry_normal_dot is not None:
         gap &= _steep_entries(hits.face, leaving, entry_normal_dot, limit)
-    return hits.rays[ray_of_hit[gap]], below[gap], depth[gap]
+    return gap, below, first
 
 
 def _steep_entries(face: IntArray, leaving: np.ndarray, entry_normal_dot: FloatArray, limit: float) -> np.ndarray:

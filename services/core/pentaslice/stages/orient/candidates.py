@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import trimesh
 
 from pentaslice.geometry.raycast import frame
 from pentaslice.geometry.types import FloatArray
@@ -14,6 +13,8 @@ _SAME_DIRECTION_COS = float(np.cos(np.radians(0.25)))
 
 def uniform_directions(count: int) -> FloatArray:
     """(count, 3) float64 unit vectors: the vertices of an icosahedron subdivided to ``count`` (12, 42, 162, 642)."""
+    import trimesh  # here, not at the top: trimesh costs 0.3 s of start-up that most slices never need
+
     vertices = trimesh.creation.icosphere(subdivisions=_SUBDIVISIONS[count]).vertices
     return np.asarray(vertices / np.linalg.norm(vertices, axis=1, keepdims=True), dtype=np.float64)
 

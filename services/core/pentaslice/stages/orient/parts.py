@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 from pentaslice.geometry.types import FloatArray, Mesh
 from pentaslice.model import LoadedModel, LoadedParts, ModelPart
 from pentaslice.placement import place_parts
-from pentaslice.stages.orient.stage import choose_orientation
+from pentaslice.stages.orient.stage import choose_orientation, score_orientation
 from pentaslice_contracts.errors import MeshError
 from pentaslice_contracts.profiles import PrinterProfile
 from pentaslice_contracts.settings import OrientSettings
@@ -37,29 +37,34 @@ def orient_parts(
     layer_height_mm: float,
     overhang_angle_deg: float,
     first_layer_mm: float = 0.2,
+    supported: bool = False,
 ) -> OrientedModel:
     """Turn each part (by hand with ``rotate_deg``, automatically in mode ``auto``, or not at all),
     then arrange them on the bed.
 
-    A part left touching the bed at a point or an edge (less than 1 mm^2 of it within the first
-    layer) is refused with a MeshError: support under overhangs does not hold it at its base. One
-    whose centre of mass is not over that footprint gets a warning (it may topple).
+    ``supported`` says support will be built: orientation may then stand a part on its support,
+    and a part touching the bed at a point or an edge (less than 1 mm^2 of it within the first
+    layer) is accepted when the support under it makes a base it stands on. Otherwise such a part
+    is refused with a MeshError; one whose centre of mass is not over its footprint gets a warning.
     """
     turned: list[ModelPart] = []
     turns: list[tuple[float, float, float]] = []
     report: list[dict[str, Any]] = []
     for part in loaded.parts:
-        rotation, entry = _rotation(part, settings, layer_height_mm, overhang_angle_deg)
+        rotation, entry = _rotation(part, settings, layer_height_mm, overhang_angle_deg, supported)
         mesh = _rotated(part.mesh, rotation)
         footprint_mm2, balanced = _footprint(mesh, first_layer_mm)
-        if footprint_mm2 < _MIN_CONTACT_MM2:
+        held = supported and (
+            entry["mode"] == "auto" or _stands_on_support(mesh, settings, layer_height_mm, overhang_angle_deg)
+        )
+        if footprint_mm2 < _MIN_CONTACT_MM2 and not held:
             raise MeshError(
                 f"{part.name} cannot stand as placed: it touches the bed only at a point or an edge"
                 f" ({footprint_mm2:.2f} mm^2 within the first layer); turn it onto a flat face (orient.mode=auto or"
                 " orient.rotate_deg) or add a base to the model"
             )
         warnings = part.warnings
-        if not balanced:
+        if not balanced and not supported:
             warnings += (
                 f"{part.name}: its centre of mass is not over the {footprint_mm2:.0f} mm^2 it rests on, so it may"
                 " topple while printing; turn it (orient.mode=auto) or give it a brim or a base",
@@ -72,14 +77,14 @@ def orient_parts(
 
 
 def _rotation(
-    part: ModelPart, settings: OrientSettings, layer_height_mm: float, overhang_angle_deg: float
+    part: ModelPart, settings: OrientSettings, layer_height_mm: float, overhang_angle_deg: float, supported: bool
 ) -> tuple[FloatArray, dict[str, Any]]:
     if settings.rotate_deg is not None:
         matrix = Rotation.from_euler("xyz", settings.rotate_deg, degrees=True).as_matrix()
         return matrix, {"mode": "rotate", "direction": _direction(matrix)}
     if settings.mode == "none":
         return np.eye(3), {"mode": "none", "direction": [0.0, 0.0, 1.0]}
-    result = choose_orientation(part.mesh, settings, layer_height_mm, overhang_angle_deg)
+    result = choose_orientation(part.mesh, settings, layer_height_mm, overhang_angle_deg, supported)
     entry = {
         "mode": "auto",
         "preset": settings.preset if settings.weights is None else "custom",
@@ -89,6 +94,12 @@ def _rotation(
         "candidates": len(result.candidates),
     }
     return np.asarray(result.best.rotation, dtype=np.float64), entry
+
+
+def _stands_on_support(mesh: Mesh, settings: OrientSettings, layer_height_mm: float, overhang_angle_deg: float) -> bool:
+    """Does the part, as placed, stand on itself and the support built under it from the bed?"""
+    score = score_orientation(mesh, [0.0, 0.0, 1.0], settings, layer_height_mm, overhang_angle_deg, supported=True)
+    return score.stability_ratio > settings.min_stability_ratio
 
 
 def _direction(rotation: FloatArray) -> list[float]:

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pentaslice.geometry.raycast import SortedHits
+from pentaslice.geometry.raycast import SortedHits, entry_stretches, overhang_limit
 from pentaslice.geometry.types import FloatArray, IntArray
 
 
@@ -32,20 +32,14 @@ class Entries:
 def overhang_entries(hits: SortedHits, face_normal_z: FloatArray, overhang_angle_deg: float) -> Entries:
     """Every stretch of air below a face tilted more than ``overhang_angle_deg`` from vertical.
 
-    Hits of one ray alternate enter/leave on a closed mesh; the air below an entry reaches down to
-    the previous hit (a leave) or, for the ray's first hit, to the bed. Stray crossings of open
-    meshes are read in depth order, the way the slicer's non-zero rule would fill them.
+    The same rule as orientation's support objective (:func:`entry_stretches`, :func:`overhang_limit`):
+    the air below an entry reaches down to the previous hit (a leave) or, for a ray's first hit,
+    to the bed.
     """
-    depth, leaving = hits.depth, hits.leaving
+    keep, below, first = entry_stretches(hits, face_normal_z, overhang_limit(overhang_angle_deg))
     ray_of_hit = np.repeat(np.arange(len(hits.rays)), np.diff(hits.starts))
-    first = np.zeros(len(depth), dtype=bool)
-    first[hits.starts[:-1]] = True
-    below = np.where(first, hits.grid.bed_mm, np.roll(depth, 1))
-    entry = ~leaving & (first | np.roll(leaving, 1))
-    normal_z = face_normal_z[hits.face] if len(hits.face) else np.zeros(0)
-    limit = -np.sin(np.radians(overhang_angle_deg))
-    keep = entry & (depth - below > 0) & (normal_z < limit)
-    return Entries(hits.rays[ray_of_hit[keep]], below[keep], depth[keep], first[keep], normal_z[keep])
+    normal_z = face_normal_z[hits.face[keep]]
+    return Entries(hits.rays[ray_of_hit[keep]], below[keep], hits.depth[keep], first[keep], normal_z)
 
 
 def inside_part(hits: SortedHits, ray: IntArray, z: FloatArray) -> np.ndarray:
