@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pentaslice.geometry.types import FloatArray
+from pentaslice.geometry.types import FloatArray, IntArray
 from pentaslice.stages.paths.hatch import Hatch
 
 
@@ -87,8 +87,16 @@ def link_zigzag(h: Hatch, max_connector_mm: float, linkable: np.ndarray | None =
 
     ``linkable``: (c,) bool per crossing of ``h``; when given, only crossings marked True are linked.
     """
+    return link_zigzag_pairs(h, max_connector_mm, linkable)[0]
+
+
+def link_zigzag_pairs(
+    h: Hatch, max_connector_mm: float, linkable: np.ndarray | None = None
+) -> tuple[list[tuple[int, FloatArray]], IntArray]:
+    """:func:`link_zigzag`'s polylines, and the accepted links as (k, 2) int64 crossing pairs (the
+    connector runs along the ring from the first crossing to the second)."""
     if not h.keep.any():
-        return []
+        return [], np.zeros((0, 2), dtype=np.int64)
     a, b = _candidates(h, max_connector_mm, linkable) if max_connector_mm > 0 else (np.zeros(0, int), np.zeros(0, int))
     partner, candidate = _accept(h, a, b)
     start, size, first, count = _spans(h, a, b)
@@ -118,7 +126,9 @@ def link_zigzag(h: Hatch, max_connector_mm: float, linkable: np.ndarray | None =
                 chain.extend(passed if forward_from[c] == exit_ else passed[::-1])
             entry = nxt
         paths.append((ring_of[chain[0]], table[chain]))
-    return paths
+    exits = np.flatnonzero(np.asarray(partner) >= 0)
+    pairs = np.column_stack([exits, np.asarray(partner)[exits]]).astype(np.int64)
+    return paths, pairs[pairs[:, 0] < pairs[:, 1]]
 
 
 def _chain_start(partner: list[int], seg: int) -> int:

@@ -30,7 +30,7 @@ from pentaslice.geometry.types import FloatArray, IntArray
 from pentaslice.layers import Layer
 from pentaslice.stages.paths.hatch import boundary, hatch
 from pentaslice.stages.paths.infill import LineFamily
-from pentaslice.stages.paths.linking import link_zigzag
+from pentaslice.stages.paths.linking import link_zigzag_pairs
 from pentaslice.stages.paths.moves import SAME_POINT_MM
 from pentaslice.stages.paths.ordering import Piece, order_pieces
 from pentaslice.stages.paths.sections import area_section, inset, rings
@@ -64,16 +64,21 @@ NO_SUPPORT = SupportLayer()
 
 @dataclass(frozen=True)
 class _Hatched:
-    """Lines linked into zigzags in a region, and where they meet its outline.
+    """Lines linked into zigzags in a region, and what an outline sample needs to know of them.
 
-    chains: (n, 2) float64 mm polylines; loops: the region's rings; ring (c,) int64 and arc_mm (c,)
-    float64: the ring and the position along it of every printed line's end.
+    chains: (n, 2) float64 mm polylines; loops: the region's rings. ends_ring (c,) int64 / ends_arc
+    (c,) float64: the ring and position along it of every printed line's end. links (k, 3) float64:
+    ring, from, to (mm along the ring) of every zigzag connector, the short way round. families:
+    per line family (angle, spacing, phase) and its printed segments as (s, 3) float64 rows of
+    scanline number, start and end along the lines.
     """
 
     chains: list[FloatArray]
     loops: list[FloatArray]
-    ring: IntArray
-    arc_mm: FloatArray
+    ends_ring: IntArray
+    ends_arc: FloatArray
+    links: FloatArray
+    families: list[tuple[LineFamily, FloatArray]]
 
 
 def _hatched(region: mf.CrossSection, families: list[LineFamily], min_mm: float) -> _Hatched:
@@ -81,18 +86,31 @@ def _hatched(region: mf.CrossSection, families: list[LineFamily], min_mm: float)
     into zigzags along the region's boundary."""
     region_rings = rings(region)
     if not region_rings:
-        return _Hatched([], [], np.zeros(0, dtype=np.int64), np.zeros(0))
+        return _Hatched([], [], np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros((0, 3)), [])
     bnd = boundary(region_rings)
     out: list[FloatArray] = []
     ends_ring: list[IntArray] = []
     ends_arc: list[FloatArray] = []
+    links: list[FloatArray] = []
+    lines: list[tuple[LineFamily, FloatArray]] = []
     for fam in families:
         h = hatch(bnd, fam.angle_deg, fam.spacing_mm, fam.phase_mm, min_mm)
-        out.extend(path for _, path in link_zigzag(h, LINK_SPACINGS * fam.spacing_mm))
+        paths, pairs = link_zigzag_pairs(h, LINK_SPACINGS * fam.spacing_mm)
+        out.extend(path for _, path in paths)
         printed = np.repeat(h.keep, 2)
         ends_ring.append(bnd.ring[h.edge[printed]])
         ends_arc.append(h.arc_mm[printed])
-    return _Hatched(out, region_rings, np.concatenate(ends_ring), np.concatenate(ends_arc))
+        ring = bnd.ring[h.edge[pairs[:, 0]]]
+        low = np.minimum(h.arc_mm[pairs[:, 0]], h.arc_mm[pairs[:, 1]])
+        high = np.maximum(h.arc_mm[pairs[:, 0]], h.arc_mm[pairs[:, 1]])
+        around = bnd.ring_length_mm[ring] - (high - low) < high - low  # the short way crosses the ring's start
+        links.append(np.column_stack([ring, np.where(around, high, low), np.where(around, low, high)]))
+        theta = np.radians(fam.angle_deg)
+        along = np.array([np.cos(theta), np.sin(theta)])
+        u = h.xy @ along
+        kept = np.flatnonzero(h.keep)
+        lines.append((fam, np.column_stack([h.line[2 * kept], u[2 * kept], u[2 * kept + 1]]).astype(np.float64)))
+    return _Hatched(out, region_rings, np.concatenate(ends_ring), np.concatenate(ends_arc), np.vstack(links), lines)
 
 
 def _chains(region: mf.CrossSection, families: list[LineFamily], min_mm: float) -> list[FloatArray]:
@@ -208,14 +226,10 @@ def _edges(hatched: _Hatched, reach: float, width: float, min_mm: float) -> list
         return []
     dense = [_densified(loop, _EDGE_SAMPLE_MM) for loop in loops]
     points = np.concatenate([d for d, _ in dense])
-    far = ~_near_line_ends(hatched, dense, reach)
-    if hatched.chains and far.any():
-        # The rest against every line segment; a "within reach" query touches only the ones nearby.
-        segments = np.concatenate([np.stack([c[:-1], c[1:]], axis=1) for c in hatched.chains])
-        tree = shapely.STRtree(shapely.linestrings(segments))
-        candidates = np.flatnonzero(far)
-        near = tree.query(shapely.points(points[candidates]), predicate="dwithin", distance=reach)[0]
-        far[candidates[near]] = False
+    far = ~_near_by_arc(hatched, dense, reach)
+    candidates = np.flatnonzero(far)
+    if len(candidates):
+        far[candidates[_near_a_line(hatched, points[candidates], reach)]] = False
     pieces: list[Piece] = []
     start = 0
     for loop, _ in dense:
@@ -229,26 +243,58 @@ def _edges(hatched: _Hatched, reach: float, width: float, min_mm: float) -> list
     return pieces
 
 
-def _near_line_ends(hatched: _Hatched, dense: list[tuple[FloatArray, FloatArray]], reach: float) -> np.ndarray:
-    """(p,) bool: outline samples within ``reach`` along their ring of a line's end (then within reach
-    of the line too, in a straight line); most of an outline is settled here, without geometry."""
+def _near_by_arc(hatched: _Hatched, dense: list[tuple[FloatArray, FloatArray]], reach: float) -> np.ndarray:
+    """(p,) bool: outline samples within ``reach`` along their ring of a line's end, or on a zigzag
+    connector (which runs along the ring); most of an outline is settled here, without geometry."""
     near = np.zeros(sum(len(d) for d, _ in dense), dtype=bool)
-    if len(hatched.arc_mm) == 0:
-        return near
     start = 0
-    order = np.lexsort((hatched.arc_mm, hatched.ring))
-    ring, arc = hatched.ring[order], hatched.arc_mm[order]
     for n, (loop, sample_arc) in enumerate(dense):
-        lo, hi = np.searchsorted(ring, n, side="left"), np.searchsorted(ring, n, side="right")
-        if hi > lo:
-            ends = arc[lo:hi]
-            length = float(sample_arc[-1] + np.linalg.norm(loop[0] - loop[-1]))
+        length = float(sample_arc[-1] + np.linalg.norm(loop[0] - loop[-1]))
+        here = np.zeros(len(loop), dtype=bool)
+        ends = np.sort(hatched.ends_arc[hatched.ends_ring == n])
+        if len(ends):
             wrapped = np.concatenate([ends - length, ends, ends + length])  # the ring is closed
             at = np.searchsorted(wrapped, sample_arc)
-            gap = np.minimum(np.abs(wrapped[np.minimum(at, len(wrapped) - 1)] - sample_arc),
-                             np.abs(sample_arc - wrapped[np.maximum(at - 1, 0)]))  # fmt: skip
-            near[start : start + len(loop)] = gap <= reach
+            after = np.abs(wrapped[np.minimum(at, len(wrapped) - 1)] - sample_arc)
+            before = np.abs(sample_arc - wrapped[np.maximum(at - 1, 0)])
+            here |= np.minimum(after, before) <= reach
+        for _, low, high in hatched.links[hatched.links[:, 0] == n]:
+            here |= (
+                (sample_arc >= low) & (sample_arc <= high)
+                if low <= high
+                else (sample_arc >= low) | (sample_arc <= high)
+            )
+        near[start : start + len(loop)] = here
         start += len(loop)
+    return near
+
+
+def _near_a_line(hatched: _Hatched, points: FloatArray, reach: float) -> np.ndarray:
+    """(p,) bool: points ((p, 2) float64 mm) within ``reach`` of a printed line of any family.
+
+    Lines of a family are straight and lie on scanlines ``phase + k * spacing`` apart, so only the
+    two scanlines either side of a point can be near it; on each, the segment starting last before
+    the point (plus the reach) is the only candidate, found by one sorted search.
+    """
+    near = np.zeros(len(points), dtype=bool)
+    for fam, segments in hatched.families:
+        if not len(segments):
+            continue
+        theta = np.radians(fam.angle_deg)
+        u = points @ np.array([np.cos(theta), np.sin(theta)])
+        v = points @ np.array([-np.sin(theta), np.cos(theta)])
+        # One sorted key per segment, scanline first: every |u| stays under half the span.
+        span = 2.0 * (float(np.abs(segments[:, 1:]).max() + np.abs(u).max()) + reach) + 10.0
+        keys = segments[:, 0] * span + segments[:, 1]
+        order = np.argsort(keys)
+        keys, line, ends = keys[order], segments[order, 0], segments[order, 2]
+        below = np.floor((v - fam.phase_mm) / fam.spacing_mm)
+        for k in (below, below + 1.0):
+            dv = np.abs(v - (fam.phase_mm + k * fam.spacing_mm))
+            du = np.sqrt(np.clip(reach * reach - dv * dv, 0.0, None))
+            at = np.searchsorted(keys, k * span + u + du, side="right") - 1
+            found = np.maximum(at, 0)
+            near |= (dv <= reach) & (at >= 0) & (line[found] == k) & (ends[found] >= u - du)
     return near
 
 
