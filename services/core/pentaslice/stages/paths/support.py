@@ -239,8 +239,21 @@ def _edges(hatched: _Hatched, reach: float, width: float, min_mm: float) -> list
             path = loop[np.arange(run[0] - 1, run[1] + 1) % len(loop)]  # one point more at each end
             if len(path) >= 2 and float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()) >= min_mm:
                 closed = run[1] - run[0] >= len(loop)
-                pieces.append(Piece(Role.SUPPORT, loop if closed else path, closed, width))
+                pieces.append(Piece(Role.SUPPORT, _straightened(loop if closed else path, closed), closed, width))
     return pieces
+
+
+def _straightened(path: FloatArray, closed: bool) -> FloatArray:
+    """``path`` without the points the sampling put along straight edges (they would each be a move)."""
+    if len(path) < 3:
+        return path
+    ring = np.vstack([path[-1:], path, path[:1]]) if closed else path
+    before, after = ring[1:-1] - ring[:-2], ring[2:] - ring[1:-1]
+    turn = np.abs(before[:, 0] * after[:, 1] - before[:, 1] * after[:, 0])
+    bend = turn > 1e-6 * (np.linalg.norm(before, axis=1) * np.linalg.norm(after, axis=1) + 1e-12)
+    keep = bend if closed else np.concatenate([[True], bend, [True]])
+    out: FloatArray = path[keep] if keep.sum() >= (3 if closed else 2) else path
+    return out
 
 
 def _near_by_arc(hatched: _Hatched, dense: list[tuple[FloatArray, FloatArray]], reach: float) -> np.ndarray:
