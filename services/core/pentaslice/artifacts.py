@@ -118,6 +118,7 @@ def encode_supports(plan: SupportPlan) -> bytes:
         "contact_mm2": plan.contact_mm2,
         "bridged_mm2": plan.bridged_mm2,
         "warnings": list(plan.warnings),
+        "tree_roof_mm": plan.tree_roof_mm,
     }
     return _pack(
         meta,
@@ -148,6 +149,7 @@ def decode_supports(data: bytes) -> SupportPlan:
         meta["contact_mm2"],
         meta["bridged_mm2"],
         tuple(meta["warnings"]),
+        meta["tree_roof_mm"],
     )
 
 

@@ -94,7 +94,10 @@ class GcodeMoves:
 
 
 def _arc_pieces(
-    start: tuple[float, float, float], end: tuple[float, float, float], centre: tuple[float, float], clockwise: bool,
+    start: tuple[float, float, float],
+    end: tuple[float, float, float],
+    centre: tuple[float, float],
+    clockwise: bool,
     tolerance_mm: float,
 ) -> list[tuple[float, float, float]]:
     """Points after ``start`` along the arc to ``end`` (the last is ``end``), chords within the tolerance."""
@@ -191,7 +194,11 @@ class _Reader:
         self.pos = target
 
     def _arc(
-        self, command: int, start: tuple[float, float, float], end: tuple[float, float, float], de: float,
+        self,
+        command: int,
+        start: tuple[float, float, float],
+        end: tuple[float, float, float],
+        de: float,
         words: dict[str, float],
     ) -> None:
         if "R" in words and "I" not in words and "J" not in words:

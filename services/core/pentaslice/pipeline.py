@@ -124,20 +124,27 @@ class SliceResult:
 
 
 def _run_in_process(
-    stages: Sequence[Stage], job: Job, values: dict[str, Any], progress: StageProgress | None
+    stages: Sequence[Stage],
+    job: Job,
+    values: dict[str, Any],
+    progress: StageProgress | None,
+    keep: Iterable[str] = (),
 ) -> dict[str, float]:
+    """Run ``stages`` in order on ``values``; a value no later stage reads and not in ``keep`` is
+    dropped as soon as it is used (the file bytes after ingest, the unplaced parts after orient)."""
     seconds: dict[str, float] = {}
-    for stage in stages:
+    kept = set(keep)
+    for n, stage in enumerate(stages):
         start = time.perf_counter()
         report: Progress | None = None
         if progress is not None:
             progress(stage.name, 0.0)
             report = (lambda name: lambda f: progress(name, f))(stage.name)
         values.update(stage.run(job, values, report))
-        if stage.name == "ingest":
-            values.pop("sources")  # the file bytes are not needed past loading
-        if stage.name == "orient":
-            values.pop("parts")
+        later = kept.union(*(s.inputs for s in stages[n + 1 :]))
+        for used in stage.inputs:
+            if used not in later:
+                values.pop(used, None)
         seconds[stage.name] = round(time.perf_counter() - start, 4)
         if progress is not None:
             progress(stage.name, 1.0)
@@ -158,7 +165,7 @@ def slice_to_layers(
     """
     values: dict[str, Any] = {"sources": sources}
     stages = [s for s in PLANAR_STAGES if s.name in ("ingest", "orient", "support", "slice")]
-    seconds = _run_in_process(stages, Job(settings, profile, tol), values, progress)
+    seconds = _run_in_process(stages, Job(settings, profile, tol), values, progress, keep=("model",))
     return LayersResult(values["model"], values["layers"], seconds)
 
 
@@ -171,7 +178,7 @@ def slice_model(
 ) -> SliceResult:
     """The whole planar pipeline in this process, from model files to G-code and a report (``sources`` as above)."""
     values: dict[str, Any] = {"sources": sources}
-    seconds = _run_in_process(PLANAR_STAGES, Job(settings, profile, tol), values, progress)
+    seconds = _run_in_process(PLANAR_STAGES, Job(settings, profile, tol), values, progress, keep=REPORT_INPUTS)
     report = _report(values, values["estimate"], seconds)
     return SliceResult(values["model"], values["layers"], values["toolpaths"], values["gcode"], report)
 

@@ -108,6 +108,8 @@ class SupportPlan:
     contact_mm2: float = 0.0
     bridged_mm2: float = 0.0
     warnings: tuple[str, ...] = ()
+    tree_roof_mm: float = 0.0
+    """How far under the columns' tops the tree's tips stop: the interface roof they hold up."""
 
     @property
     def empty(self) -> bool:

@@ -91,9 +91,7 @@ def _image_size(frame: Frame, pixel_mm: float) -> tuple[int, int]:
     width = max(1, math.ceil(frame.size_mm[0] / pixel_mm - 1e-9))
     height = max(1, math.ceil(frame.size_mm[1] / pixel_mm - 1e-9))
     if width * height > _MAX_PIXELS:
-        raise SettingsError(
-            f"{width} x {height} px images are too large; use a larger pixel size than {pixel_mm} mm"
-        )
+        raise SettingsError(f"{width} x {height} px images are too large; use a larger pixel size than {pixel_mm} mm")
     return width, height
 
 

@@ -105,9 +105,7 @@ def _check_ranges(
     chord_dev = np.where(inside, chord_dev, 0.0)
     backwards = np.where(inside, step * turn[owner[:-1]] <= 0.0, False)
     swept = np.where(inside, np.abs(step), 0.0)
-    worst = np.maximum(
-        np.maximum.reduceat(deviation, offsets), np.maximum.reduceat(np.append(chord_dev, 0.0), offsets)
-    )
+    worst = np.maximum(np.maximum.reduceat(deviation, offsets), np.maximum.reduceat(np.append(chord_dev, 0.0), offsets))
     good = np.isfinite(radius) & (radius >= MIN_RADIUS_MM) & (radius <= MAX_RADIUS_MM) & (worst <= tolerance_mm)
     good &= np.add.reduceat(np.append(backwards, False).astype(np.int64), offsets) == 0
     good &= np.add.reduceat(np.append(swept, 0.0), offsets) <= MAX_SWEEP_RAD

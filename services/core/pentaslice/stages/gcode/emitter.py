@@ -39,7 +39,11 @@ class Emitter:
     """Writes layers one after another; ``chunks`` is the text so far."""
 
     def __init__(
-        self, settings: GcodeSettings, profile: PrinterProfile, dialect: Dialect, kinematics: Kinematics,
+        self,
+        settings: GcodeSettings,
+        profile: PrinterProfile,
+        dialect: Dialect,
+        kinematics: Kinematics,
         layer_count: int,
     ) -> None:
         self.settings = settings

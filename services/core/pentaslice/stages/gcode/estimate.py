@@ -163,8 +163,13 @@ def _moves(motion: Motion, limits: MachineLimits) -> _Moves:
     length = np.where(np.isfinite(length), length, 0.0)
     idx = np.flatnonzero((length > 1e-9) | (np.abs(motion.e) > 1e-9))
     m = Motion(
-        motion.start[idx], motion.end[idx], motion.e[idx], motion.feed_mm_s[idx], motion.arc[idx],
-        motion.centre[idx], motion.layer[idx],
+        motion.start[idx],
+        motion.end[idx],
+        motion.e[idx],
+        motion.feed_mm_s[idx],
+        motion.arc[idx],
+        motion.centre[idx],
+        motion.layer[idx],
     )
     length, delta, radius = np.where(length[idx] > 1e-9, length[idx], 0.0), delta[idx], radius[idx]
     speed, accel = _nominal(m, delta, length, radius, limits)
@@ -251,8 +256,15 @@ class MotionPlanner:
         return caps
 
     def _release(
-        self, count: int, layers: IntArray, times: FloatArray, at: IntArray, dist: FloatArray, speed: FloatArray,
-        accel: FloatArray, cap: FloatArray,
+        self,
+        count: int,
+        layers: IntArray,
+        times: FloatArray,
+        at: IntArray,
+        dist: FloatArray,
+        speed: FloatArray,
+        accel: FloatArray,
+        cap: FloatArray,
     ) -> tuple[FloatArray, IntArray]:
         """Return the first ``count`` pending moves and keep (copies of) the rest, not whole blocks."""
         self._pending = len(layers) - count

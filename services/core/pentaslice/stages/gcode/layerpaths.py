@@ -125,6 +125,21 @@ def _empty(move_path: IntArray) -> LayerPaths:
     none3 = np.zeros((0, 3))
     none = np.zeros(0)
     return LayerPaths(
-        move_path, (), none3, none3, none, none, none, np.zeros(0, dtype=bool), np.zeros(0, dtype=bool),
-        np.zeros(1, dtype=np.int64), none3, none3, none, np.zeros(0, dtype=np.int64), np.zeros((0, 2)), none3, none3,
+        move_path,
+        (),
+        none3,
+        none3,
+        none,
+        none,
+        none,
+        np.zeros(0, dtype=bool),
+        np.zeros(0, dtype=bool),
+        np.zeros(1, dtype=np.int64),
+        none3,
+        none3,
+        none,
+        np.zeros(0, dtype=np.int64),
+        np.zeros((0, 2)),
+        none3,
+        none3,
     )

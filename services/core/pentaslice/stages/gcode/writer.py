@@ -31,8 +31,13 @@ class GcodeProgram:
 
 
 def _header(
-    dialect: Dialect, kinematics: Kinematics, profile: PrinterProfile, settings: GcodeSettings,
-    header: Mapping[str, object] | None, layer_count: int, arcs: bool,
+    dialect: Dialect,
+    kinematics: Kinematics,
+    profile: PrinterProfile,
+    settings: GcodeSettings,
+    header: Mapping[str, object] | None,
+    layer_count: int,
+    arcs: bool,
 ) -> list[str]:
     items = header if header is not None else {f"gcode.{k}": v for k, v in settings.model_dump().items()}
     lines = [

@@ -103,9 +103,7 @@ def slice_layers(
     unique, inverse = np.unique(planes, return_inverse=True)
     chains = link_sections(mesh, unique)
     sections, repairs, _ = _plane_sections(chains, len(unique), settings, tol, progress)
-    layer_sections = [
-        _combine(sections[inverse[lo]], sections[inverse[hi]], settings.contour_mode) for lo, hi in pairs
-    ]
+    layer_sections = [_combine(sections[inverse[lo]], sections[inverse[hi]], settings.contour_mode) for lo, hi in pairs]
     heights = np.diff(np.r_[0.0, tops])
     if supports is not None and not supports.empty:
         support = support_areas(supports, tops, heights, layer_sections, support_settings or SupportSettings(), tol)

@@ -43,8 +43,10 @@ def support_areas(
     mids = tops - heights / 2.0
     last_layer = _LastLayer(tops, heights, settings.z_gap_mm)
     body_masks, roof_masks = _column_ranges(plan.columns, mids, last_layer, settings.interface_layers)
-    roof_mm = settings.interface_layers * float(np.median(heights))
-    tree_last = last_layer(plan.tree.upper[:, 2] + roof_mm) - settings.interface_layers if len(plan.tree) else None
+    # A tip stands its roof below its column's top: its last layer is the column's, less the roof's layers.
+    tree_last = (
+        last_layer(plan.tree.upper[:, 2] + plan.tree_roof_mm) - settings.interface_layers if len(plan.tree) else None
+    )
     lattice = _lattice(plan.columns, settings) if plan.style == "columns" else None
     out: list[tuple[Area, Area]] = []
     cached: tuple[mf.CrossSection, mf.CrossSection] = (mf.CrossSection(), mf.CrossSection())

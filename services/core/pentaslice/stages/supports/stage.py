@@ -49,14 +49,15 @@ def plan_supports(mesh: Mesh, settings: SupportSettings, layer_height_mm: float 
     contact = len(entries.top) * settings.resolution_mm**2
     columns = _columns(entries, hits, settings.z_gap_mm)
     tree = TreeBranches.empty()
+    roof_mm = settings.interface_layers * layer_height_mm if settings.style == "tree" else 0.0
     if settings.style == "tree" and len(columns):
-        tree, columns, dropped = _tree(columns, hits, settings, layer_height_mm)
+        tree, columns, dropped = _tree(columns, hits, settings, layer_height_mm, roof_mm)
         if dropped:
             warnings.append(
                 f"{dropped} tree support tips found no way down to the bed clear of the part and were left out;"
                 " use support.mode=everywhere or another support.style for those overhangs"
             )
-    return SupportPlan(settings.style, columns, tree, volume, contact, bridged_mm2, tuple(warnings))
+    return SupportPlan(settings.style, columns, tree, volume, contact, bridged_mm2, tuple(warnings), roof_mm)
 
 
 def _face_normal_z(mesh: Mesh) -> FloatArray:
@@ -80,10 +81,9 @@ def _columns(entries: Entries, hits: SortedHits, z_gap_mm: float) -> SupportColu
 
 
 def _tree(
-    columns: SupportColumns, hits: SortedHits, settings: SupportSettings, layer_height_mm: float
+    columns: SupportColumns, hits: SortedHits, settings: SupportSettings, layer_height_mm: float, roof: float
 ) -> tuple[TreeBranches, SupportColumns, int]:
-    """Branches up to tips under the overhangs, and the columns cut down to the interface roof they hold."""
-    roof = settings.interface_layers * layer_height_mm
+    """Branches up to tips ``roof`` mm under the columns' tops, and the columns cut down to that roof."""
     tip_index = tree_tips(columns, settings.tree_tip_spacing_mm)
     tips = np.column_stack(
         [
