@@ -288,6 +288,59 @@ class SupportSettings(_Group):
         return self
 
 
+class FiveAxisSettings(_Group):
+    """Read by ``segment_branches`` and the five-axis slicing, path and G-code strategies."""
+
+    sample_points: int = Field(
+        100_000, ge=2_000, le=2_000_000, description="Surface samples taken from a mesh to segment it."
+    )
+    min_points: int = Field(
+        2_000, ge=100, le=1_000_000, description="A point cloud with fewer points than this is refused."
+    )
+    normal_neighbours: int = Field(
+        16, ge=4, le=200, description="Neighbours whose PCA plane gives a point's normal when the cloud has none."
+    )
+    outlier_neighbours: int = Field(
+        16, ge=2, le=200, description="Neighbours whose mean distance decides whether a point is an outlier."
+    )
+    outlier_std_ratio: float = Field(
+        2.5,
+        ge=0.5,
+        le=20.0,
+        description="Points whose mean neighbour distance exceeds the cloud's mean by this many deviations are dropped.",
+    )
+    voxel_resolution_mm: float | None = Field(
+        None, gt=0.0, le=50.0, description="Octree leaf size; None scales it with the part (1/100 of its diagonal)."
+    )
+    seed_resolution_mm: float | None = Field(
+        None, gt=0.0, le=200.0, description="Supervoxel seed spacing; None scales it with the part (1/25 of its diagonal)."
+    )
+    colour_weight: float = Field(0.0, ge=0.0, le=10.0, description="Supervoxel distance: weight of colour (w_c).")
+    spatial_weight: float = Field(1.0, ge=0.0, le=10.0, description="Supervoxel distance: weight of position (w_s).")
+    normal_weight: float = Field(4.0, ge=0.0, le=10.0, description="Supervoxel distance: weight of normals (w_n).")
+    tilt_limit_deg: float = Field(
+        45.0, ge=0.0, le=90.0, description="Largest tilt of a segmentation plane's normal from its parent's build direction."
+    )
+    skeleton_turn_deg: float = Field(
+        45.0,
+        ge=5.0,
+        le=90.0,
+        description="Split again where the skeleton turns further than this from the component's build direction.",
+    )
+    overhang_angle_deg: float = Field(
+        45.0, ge=1.0, le=89.0, description="Surface tilted further than this from its component's direction overhangs."
+    )
+    safe_lift_mm: float = Field(
+        5.0, ge=0.0, le=100.0, description="Clearance above the part when the table turns between components."
+    )
+    collision_clearance_mm: float = Field(
+        0.5, ge=0.0, le=20.0, description="Distance the nozzle body keeps from printed material and the table."
+    )
+    baseline: bool = Field(
+        True, description="Also slice the part 3-axis with supports and report the savings against it."
+    )
+
+
 class Settings(_Group):
     """All settings, one group per stage that reads them."""
 
@@ -297,6 +350,7 @@ class Settings(_Group):
     gcode: GcodeSettings = GcodeSettings()
     orient: OrientSettings = OrientSettings()
     support: SupportSettings = SupportSettings()
+    fiveaxis: FiveAxisSettings = FiveAxisSettings()
 
 
 GROUPS: dict[str, type[_Group]] = {
@@ -306,6 +360,7 @@ GROUPS: dict[str, type[_Group]] = {
     "gcode": GcodeSettings,
     "orient": OrientSettings,
     "support": SupportSettings,
+    "fiveaxis": FiveAxisSettings,
 }
 
 

@@ -79,10 +79,19 @@ Move = Extrusion | Travel
 
 @dataclass(frozen=True)
 class LayerPlan:
+    """One layer's moves, in part coordinates.
+
+    z_mm: the layer's top measured along ``tool_axis`` (for 3-axis printing, the nozzle height).
+    component: which five-axis component the layer belongs to (0 for planar printing); every
+    extrusion of the layer has the layer's ``tool_axis`` ((3,) float64 unit vector, +Z planar).
+    """
+
     index: int
     z_mm: float
     height_mm: float
     moves: tuple[Move, ...]
+    component: int = 0
+    tool_axis: FloatArray = field(default_factory=lambda: Z_AXIS)
 
 
 @dataclass(frozen=True)

@@ -130,3 +130,25 @@ class Polyline:
     @property
     def length(self) -> float:
         return float(np.linalg.norm(np.diff(self.points, axis=0), axis=1).sum())
+
+
+@dataclass(frozen=True)
+class PointCloud:
+    """Surface samples of a solid: points (n, 3) float64 mm and, when known, outward unit normals (n, 3).
+
+    normals is None when the input carried none; ``pentaslice.fiveaxis.normals`` estimates them.
+    """
+
+    points: FloatArray
+    normals: FloatArray | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "points", _frozen(self.points, np.float64, 3))
+        if self.normals is not None:
+            normals = _frozen(self.normals, np.float64, 3)
+            if len(normals) != len(self.points):
+                raise ValueError(f"{len(self.points)} points but {len(normals)} normals")
+            object.__setattr__(self, "normals", normals)
+
+    def __len__(self) -> int:
+        return len(self.points)
