@@ -57,7 +57,7 @@ def test_stages_from_artifacts_give_the_same_gcode() -> None:
     for stage in stages_for("planar"):
         store.update(run_stage(stage, job, {k: store[k] for k in stage.inputs}, "part.stl"))
     assert store["gcode"].decode() == direct.gcode.text
-    report = report_from_artifacts(store, direct.report["stage_seconds"])
+    report = report_from_artifacts("planar", store, direct.report["stage_seconds"])
     assert report == direct.report
 
 
@@ -74,8 +74,8 @@ def test_damaged_or_wrong_artifacts_are_refused() -> None:
 
 
 def test_unknown_mode_is_a_settings_error() -> None:
-    with pytest.raises(SettingsError, match="available modes: planar"):
-        stages_for("five-axis")
+    with pytest.raises(SettingsError, match="available modes: planar, five-axis"):
+        stages_for("four-axis")
 
 
 def test_contracts_know_the_pipeline_stage_order() -> None:

@@ -197,8 +197,9 @@ class StageRunner:
         if record.report is not None and report_key is not None and self.artifacts.exists(report_key):
             report = record.report
         else:
-            stored = {name: self.artifacts.get_bytes(record.artifacts[name]) for name in pipeline.REPORT_INPUTS}
-            report = pipeline.report_from_artifacts(stored, record.stage_seconds)
+            names = pipeline.report_inputs(record.mode)
+            stored = {name: self.artifacts.get_bytes(record.artifacts[name]) for name in names}
+            report = pipeline.report_from_artifacts(record.mode, stored, record.stage_seconds)
             report_key = self.artifacts.put_bytes(json.dumps(report, indent=2).encode())
         final = self.jobs.transition(
             job_id,

@@ -29,7 +29,8 @@ JobMode = Literal["planar", "five-axis"]
 # Stage names in pipeline order per mode; the core's pipeline.py is the authority and a test keeps
 # these in step with it (the API must know them without importing the core).
 PLANAR_STAGES: tuple[str, ...] = ("ingest", "orient", "support", "slice", "path", "gcode")
-STAGES_BY_MODE: dict[str, tuple[str, ...]] = {"planar": PLANAR_STAGES}
+FIVE_AXIS_STAGES: tuple[str, ...] = ("ingest", "place", "segment", "slice", "path", "gcode", "baseline")
+STAGES_BY_MODE: dict[str, tuple[str, ...]] = {"planar": PLANAR_STAGES, "five-axis": FIVE_AXIS_STAGES}
 
 TASK_PREFIX = "pentaslice.stage."
 QUEUE = "pentaslice"

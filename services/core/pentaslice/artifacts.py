@@ -155,8 +155,8 @@ def decode_supports(data: bytes) -> SupportPlan:
 
 def encode_layers(stack: LayerStack) -> bytes:
     loops = [
-        (layer.index, kind, i, loop)
-        for layer in stack.layers
+        (position, kind, i, loop)
+        for position, layer in enumerate(stack.layers)
         for kind, name in enumerate(_LAYER_AREAS)
         for i, isl in enumerate(getattr(layer, name).islands)
         for loop in isl.loops
@@ -167,6 +167,7 @@ def encode_layers(stack: LayerStack) -> bytes:
     meta = {"kind": "layers", "repairs": asdict(stack.repairs), "warnings": list(stack.warnings)}
     return _pack(
         meta,
+        index=np.array([layer.index for layer in stack.layers], dtype=np.int64),
         z_mm=np.array([layer.z_mm for layer in stack.layers]),
         height_mm=np.array([layer.height_mm for layer in stack.layers]),
         loop_layer=np.array([k[0] for k in loops], dtype=np.int64),
@@ -195,8 +196,8 @@ def decode_layers(data: bytes) -> LayerStack:
         current.append(Loop(pts))
     flush()
     layers = tuple(
-        Layer(i, float(z), float(h), *(Area(tuple(areas)) for areas in islands[i]))
-        for i, (z, h) in enumerate(zip(a["z_mm"], a["height_mm"], strict=True))
+        Layer(int(index), float(z), float(h), *(Area(tuple(areas)) for areas in islands[i]))
+        for i, (index, z, h) in enumerate(zip(a["index"], a["z_mm"], a["height_mm"], strict=True))
     )
     return LayerStack(layers, SectionRepairs(**meta["repairs"]), tuple(meta["warnings"]))
 
@@ -234,6 +235,8 @@ def encode_toolpaths(toolpaths: Toolpaths) -> bytes:
         layer_index=np.array([p.index for p in toolpaths.layers], dtype=np.int64),
         layer_z_mm=np.array([p.z_mm for p in toolpaths.layers]),
         layer_height_mm=np.array([p.height_mm for p in toolpaths.layers]),
+        layer_component=np.array([p.component for p in toolpaths.layers], dtype=np.int64),
+        layer_tool_axis=np.array([p.tool_axis for p in toolpaths.layers], dtype=np.float64).reshape(-1, 3),
         move_layer=np.array(layer_of, dtype=np.int64),
         kind=np.array(kinds, dtype=np.int8),
         role=np.array(roles, dtype=np.int8),
@@ -261,7 +264,9 @@ def decode_toolpaths(data: bytes) -> Toolpaths:
             move = Travel(pts[0], bool(a["retract"][k]), float(a["z_hop_mm"][k]))
         per_layer[int(a["move_layer"][k])].append(move)
     layers = tuple(
-        LayerPlan(int(i), float(z), float(h), tuple(per_layer[int(i)]))
-        for i, z, h in zip(a["layer_index"], a["layer_z_mm"], a["layer_height_mm"], strict=True)
+        LayerPlan(int(i), float(z), float(h), tuple(per_layer[int(i)]), int(c), axis)
+        for i, z, h, c, axis in zip(
+            a["layer_index"], a["layer_z_mm"], a["layer_height_mm"], a["layer_component"], a["layer_tool_axis"], strict=True
+        )
     )
     return Toolpaths(layers, tuple(meta["warnings"]))

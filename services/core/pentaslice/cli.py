@@ -98,6 +98,12 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("slice", help="slice models to G-code")
     _settings_args(s)
     s.add_argument("--report", metavar="REPORT.json", help="write a JSON report (layers, time, filament, warnings)")
+    s.add_argument(
+        "--mode",
+        choices=["planar", "five-axis"],
+        default="planar",
+        help="planar: 3-axis layers with supports; five-axis: support-free components (needs a five-axis printer)",
+    )
     lay = sub.add_parser("layers", help="export layer contours as SVG, CLI (Common Layer Interface) or PNG zip")
     _settings_args(lay)
     lay.add_argument("--format", required=True, choices=["svg", "cli", "png"], help="export format")
@@ -238,7 +244,13 @@ def cmd_slice(args: argparse.Namespace) -> int:
     from pentaslice.pipeline import slice_model
 
     settings = resolve_settings(args)
-    result = slice_model(_read_sources(args.inputs), settings, _profile(args), _progress(args))
+    profile = _profile(args)
+    if args.mode == "five-axis" and profile.kinematics != "xyzac-trt":
+        raise SettingsError(
+            f"--mode five-axis needs a printer whose table tilts and turns; '{profile.name}' is {profile.kinematics}"
+            " (try --printer five-axis-ac)"
+        )
+    result = slice_model(_read_sources(args.inputs), settings, profile, _progress(args), mode=args.mode)
     write_atomic(args.output, result.gcode.text.encode())
     if args.report:
         write_atomic(args.report, (json.dumps(result.report, indent=2) + "\n").encode())

@@ -56,3 +56,19 @@ class LayerStack:
     @property
     def height_mm(self) -> float:
         return self.layers[-1].z_mm if self.layers else 0.0
+
+
+@dataclass(frozen=True)
+class LayerCover:
+    """What the finished part holds at and around the layers of a stack printed as one component.
+
+    A component's layers end where the next component begins, so a layer whose neighbour above is
+    cut away is not a top surface when another component will cover it. Skins are decided from
+    these sections of the whole part, cut at the component's own planes: ``below`` at the planes
+    under its first layer (nearest last), ``layers`` at each layer, ``above`` over its last layer
+    (nearest first).
+    """
+
+    below: tuple[Area, ...]
+    layers: tuple[Area, ...]
+    above: tuple[Area, ...]

@@ -1,4 +1,8 @@
-"""The only place where the stage order is written: ingest -> orient -> support -> slice -> path -> gcode.
+"""The only place where the stage order is written, for each mode.
+
+planar: ingest -> orient -> support -> slice -> path -> gcode.
+five-axis: ingest -> place -> segment -> slice (per component) -> path -> gcode -> baseline (the same
+part 3-axis, with and without supports, for the savings in the report).
 
 Stages run in one process (``slice_model``, the CLI) or one at a time from artifacts
 (``run_stage``, the worker): both walk the same table, so the order cannot drift apart.
@@ -12,20 +16,19 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
-from pentaslice import __version__, artifacts
+from pentaslice import __version__, artifacts, artifacts_fiveaxis, report
 from pentaslice.geometry.tolerance import DEFAULT_TOLERANCE, Tolerance
 from pentaslice.layers import LayerStack
 from pentaslice.stages.gcode import GcodeProgram, write_gcode
 from pentaslice.stages.load import LoadedModel, ModelSource, load_parts
 from pentaslice.stages.orient import orient_parts
 from pentaslice.stages.paths import plan_paths
+from pentaslice.stages.paths.components import plan_component_paths
 from pentaslice.stages.slicing import slice_layers
+from pentaslice.stages.slicing.components import slice_components
 from pentaslice.stages.supports import plan_supports
-from pentaslice.supports import SupportPlan
-from pentaslice.toolpaths import Extrusion, Role, Toolpaths, bead_area_mm2
-from pentaslice_contracts import PrinterProfile, Settings, SettingsError
+from pentaslice.toolpaths import Toolpaths
+from pentaslice_contracts import MeshError, PrinterProfile, Settings, SettingsError
 
 StageProgress = Callable[[str, float], None]
 """Called with (stage name, fraction 0..1 of that stage)."""
@@ -85,7 +88,8 @@ def _path(job: Job, values: Mapping[str, Any], progress: Progress | None) -> dic
 def _gcode(job: Job, values: Mapping[str, Any], progress: Progress | None) -> dict[str, Any]:
     header = settings_header(job.settings, job.profile)
     program = write_gcode(values["toolpaths"], job.settings.gcode, job.profile, header, progress)
-    return {"gcode": program, "estimate": _estimate_dict(program, _support_filament_mm(values["toolpaths"], job))}
+    support_mm = report.support_filament_mm(values["toolpaths"], job.settings, job.profile)
+    return {"gcode": program, "estimate": report.estimate_dict(program, support_mm)}
 
 
 PLANAR_STAGES: tuple[Stage, ...] = (
@@ -96,15 +100,111 @@ PLANAR_STAGES: tuple[Stage, ...] = (
     Stage("path", ("layers",), ("toolpaths",), _path),
     Stage("gcode", ("toolpaths",), ("gcode", "estimate"), _gcode),
 )
-MODES: dict[str, tuple[Stage, ...]] = {"planar": PLANAR_STAGES}
-REPORT_INPUTS = ("model", "orientation", "supports", "layers", "toolpaths", "estimate")
-"""The stored artifacts the job report is built from."""
+
+
+def _place(job: Job, values: Mapping[str, Any], progress: Progress | None) -> dict[str, Any]:
+    """Five-axis: the part stands as its file has it (or as ``orient.rotate_deg`` turns it)."""
+    s = job.settings
+    if len(values["parts"].parts) != 1:
+        raise SettingsError("five-axis mode prints one part per job; slice the other parts as their own jobs")
+    oriented = orient_parts(
+        values["parts"],
+        s.orient.model_copy(update={"mode": "none"}),
+        s.load.arrange_spacing_mm,
+        job.profile,
+        s.slice.layer_height_mm,
+        s.fiveaxis.overhang_angle_deg,
+        first_layer_mm=s.slice.first_layer_height_mm,
+        supported=False,
+    )
+    return {"model": oriented.model, "orientation": list(oriented.orientation)}
+
+
+def _segment(job: Job, values: Mapping[str, Any], progress: Progress | None) -> dict[str, Any]:
+    # imported here: segmentation brings scikit-learn, which planar jobs never need
+    from pentaslice.stages.segment import segment_branches
+
+    tilt = job.profile.table.a_max_deg if job.profile.table is not None else 0.0
+    return {"components": segment_branches(values["model"].mesh, job.settings.fiveaxis, tilt)}
+
+
+def _slice_components(job: Job, values: Mapping[str, Any], progress: Progress | None) -> dict[str, Any]:
+    s = job.settings
+    tree = values["components"].tree
+    pieces = slice_components(tree, values["model"].mesh, s.slice, s.path.top_layers, s.path.bottom_layers, job.tol, progress)
+    return {"slices": pieces}
+
+
+def _path_components(job: Job, values: Mapping[str, Any], progress: Progress | None) -> dict[str, Any]:
+    return {"toolpaths": plan_component_paths(values["slices"], job.settings.path, job.tol, progress)}
+
+
+def _gcode_fiveaxis(job: Job, values: Mapping[str, Any], progress: Progress | None) -> dict[str, Any]:
+    from pentaslice.fiveaxis.collision import check_collisions  # TODO(lead): top-level once collision.py lands
+
+    s = job.settings
+    found = check_collisions(values["toolpaths"], job.profile, s.fiveaxis.collision_clearance_mm)
+    if found.count:
+        first = found.collisions[0]
+        what = "the table" if first.kind == "table" else "material printed before"
+        raise MeshError(
+            f"the nozzle would hit {what} while printing component {first.component}, layer"
+            f" {first.layer_index} ({found.count} collisions in all); try other segmentation settings"
+            " (fiveaxis.tilt_limit_deg, fiveaxis.skeleton_turn_deg) or print this part planar with supports"
+        )
+    header = settings_header(s, job.profile)
+    program = write_gcode(values["toolpaths"], s.gcode, job.profile, header, progress, safe_lift_mm=s.fiveaxis.safe_lift_mm)
+    return {
+        "gcode": program,
+        "estimate": report.estimate_dict(program, 0.0),
+        "collisions": report.collisions_dict(found),
+    }
+
+
+def _baseline(job: Job, values: Mapping[str, Any], progress: Progress | None) -> dict[str, Any]:
+    """The same part printed 3-axis as it stands, with support everywhere and without any."""
+    if not job.settings.fiveaxis.baseline:
+        return {"baseline": None}
+    out: dict[str, Any] = {}
+    stages = [s for s in PLANAR_STAGES if s.name in ("support", "slice", "path", "gcode")]
+    for name, mode in (("with_supports", "everywhere"), ("without_supports", "none")):
+        support = job.settings.support.model_copy(update={"mode": mode})
+        planar = Job(job.settings.model_copy(update={"support": support}), job.profile, job.tol)
+        planar_values: dict[str, Any] = {"model": values["model"]}
+        _run_in_process(stages, planar, planar_values, None)
+        out[name] = planar_values["estimate"]
+        if progress is not None:
+            progress(0.5 if name == "with_supports" else 1.0)
+    return {"baseline": out}
+
+
+FIVE_AXIS_STAGES: tuple[Stage, ...] = (
+    Stage("ingest", ("sources",), ("parts",), _ingest),
+    Stage("place", ("parts",), ("model", "orientation"), _place),
+    Stage("segment", ("model",), ("components",), _segment),
+    Stage("slice", ("model", "components"), ("slices",), _slice_components),
+    Stage("path", ("slices",), ("toolpaths",), _path_components),
+    Stage("gcode", ("toolpaths",), ("gcode", "estimate", "collisions"), _gcode_fiveaxis),
+    Stage("baseline", ("model",), ("baseline",), _baseline),
+)
+MODES: dict[str, tuple[Stage, ...]] = {"planar": PLANAR_STAGES, "five-axis": FIVE_AXIS_STAGES}
+REPORT_INPUTS: dict[str, tuple[str, ...]] = {
+    "planar": ("model", "orientation", "supports", "layers", "toolpaths", "estimate"),
+    "five-axis": ("model", "orientation", "components", "toolpaths", "estimate", "collisions", "baseline"),
+}
+"""The stored artifacts each mode's job report is built from."""
 
 
 def stages_for(mode: str) -> tuple[Stage, ...]:
     if mode not in MODES:
         raise SettingsError(f"mode '{mode}' is not available; available modes: {', '.join(MODES)}")
     return MODES[mode]
+
+
+def report_inputs(mode: str) -> tuple[str, ...]:
+    """The stage values the report of a ``mode`` job is built from (SettingsError for an unknown mode)."""
+    stages_for(mode)
+    return REPORT_INPUTS[mode]
 
 
 @dataclass(frozen=True)
@@ -116,8 +216,10 @@ class LayersResult:
 
 @dataclass(frozen=True)
 class SliceResult:
+    """stack: the planar layer stack (None in five-axis mode, whose layers are per component)."""
+
     model: LoadedModel
-    stack: LayerStack
+    stack: LayerStack | None
     toolpaths: Toolpaths
     gcode: GcodeProgram
     report: dict[str, Any]
@@ -175,12 +277,14 @@ def slice_model(
     profile: PrinterProfile,
     progress: StageProgress | None = None,
     tol: Tolerance = DEFAULT_TOLERANCE,
+    mode: str = "planar",
 ) -> SliceResult:
-    """The whole planar pipeline in this process, from model files to G-code and a report (``sources`` as above)."""
+    """The whole pipeline of ``mode`` in this process, from model files to G-code and a report (``sources`` as above)."""
     values: dict[str, Any] = {"sources": sources}
-    seconds = _run_in_process(PLANAR_STAGES, Job(settings, profile, tol), values, progress, keep=REPORT_INPUTS)
-    report = _report(values, values["estimate"], seconds)
-    return SliceResult(values["model"], values["layers"], values["toolpaths"], values["gcode"], report)
+    inputs = report_inputs(mode)
+    seconds = _run_in_process(stages_for(mode), Job(settings, profile, tol), values, progress, keep=inputs)
+    built = _build_report(mode, values, seconds)
+    return SliceResult(values["model"], values.get("layers"), values["toolpaths"], values["gcode"], built)
 
 
 # Artifact codecs: how each stage value is stored between processes.
@@ -197,6 +301,10 @@ _ENCODE: dict[str, Callable[[Any], bytes]] = {
     "toolpaths": artifacts.encode_toolpaths,
     "gcode": lambda program: program.text.encode(),
     "estimate": _encode_json,
+    "components": artifacts_fiveaxis.encode_segmentation,
+    "slices": artifacts_fiveaxis.encode_slices,
+    "collisions": _encode_json,
+    "baseline": _encode_json,
 }
 _DECODE: dict[str, Callable[[bytes], Any]] = {
     "parts": artifacts.decode_parts,
@@ -206,6 +314,10 @@ _DECODE: dict[str, Callable[[bytes], Any]] = {
     "layers": artifacts.decode_layers,
     "toolpaths": artifacts.decode_toolpaths,
     "estimate": json.loads,
+    "components": artifacts_fiveaxis.decode_segmentation,
+    "slices": artifacts_fiveaxis.decode_slices,
+    "collisions": json.loads,
+    "baseline": json.loads,
 }
 
 
@@ -220,10 +332,18 @@ def run_stage(
     return {name: _ENCODE[name](value) for name, value in outputs.items()}
 
 
-def report_from_artifacts(artifact_bytes: Mapping[str, bytes], stage_seconds: Mapping[str, float]) -> dict[str, Any]:
-    """The job report, from the stored artifacts named in ``REPORT_INPUTS``."""
-    values = {name: _DECODE[name](artifact_bytes[name]) for name in REPORT_INPUTS}
-    return _report(values, values["estimate"], dict(stage_seconds))
+def report_from_artifacts(
+    mode: str, artifact_bytes: Mapping[str, bytes], stage_seconds: Mapping[str, float]
+) -> dict[str, Any]:
+    """The job report of a ``mode`` job, from the stored artifacts named in ``report_inputs(mode)``."""
+    values = {name: _DECODE[name](artifact_bytes[name]) for name in report_inputs(mode)}
+    return _build_report(mode, values, dict(stage_seconds))
+
+
+def _build_report(mode: str, values: Mapping[str, Any], seconds: dict[str, float]) -> dict[str, Any]:
+    if mode == "planar":
+        return report.planar_report(values, values["estimate"], seconds)
+    return report.fiveaxis_report(values, seconds)
 
 
 def settings_header(settings: Settings, profile: PrinterProfile) -> dict[str, object]:
@@ -232,72 +352,3 @@ def settings_header(settings: Settings, profile: PrinterProfile) -> dict[str, ob
     for group, values in settings.model_dump().items():
         header.update({f"{group}.{key}": value for key, value in values.items()})
     return header
-
-
-def _support_filament_mm(toolpaths: Toolpaths, job: Job) -> float:
-    """Filament the support extrusions take, as the G-code writer meters it (bead volume / filament area)."""
-    volume = sum(
-        move.length_mm * bead_area_mm2(move.width_mm, move.height_mm)
-        for plan in toolpaths.layers
-        for move in plan.moves
-        if isinstance(move, Extrusion) and move.role in (Role.SUPPORT, Role.SUPPORT_INTERFACE)
-    )
-    filament_area = float(np.pi) * (job.profile.filament_diameter_mm / 2.0) ** 2
-    return volume * job.settings.gcode.extrusion_multiplier_ratio / filament_area
-
-
-def _estimate_dict(gcode: GcodeProgram, support_filament_mm: float) -> dict[str, Any]:
-    est = gcode.estimate
-    return {
-        "print_time_s": round(est.print_time_s, 1),
-        "filament_mm": round(est.filament_mm, 1),
-        "filament_mm3": round(est.filament_mm3, 1),
-        "filament_g": round(est.filament_g, 2),
-        "support_filament_mm": round(support_filament_mm, 1),
-        "gcode_lines": gcode.lines,
-    }
-
-
-def _report(values: Mapping[str, Any], estimate: Mapping[str, Any], seconds: dict[str, float]) -> dict[str, Any]:
-    model: LoadedModel = values["model"]
-    stack: LayerStack = values["layers"]
-    toolpaths: Toolpaths = values["toolpaths"]
-    plan: SupportPlan = values["supports"]
-    repairs = stack.repairs
-    return {
-        "pentaslice_version": __version__,
-        "layers": len(stack.layers),
-        "height_mm": round(stack.height_mm, 4),
-        **estimate,
-        "support_volume_mm3": round(plan.volume_mm3, 1),
-        "support_contact_mm2": round(plan.contact_mm2, 1),
-        "supports": {
-            "style": plan.style,
-            "volume_mm3": round(plan.volume_mm3, 1),
-            "contact_mm2": round(plan.contact_mm2, 1),
-            "bridged_mm2": round(plan.bridged_mm2, 1),
-            "columns": len(plan.columns),
-            "branches": len(plan.tree),
-        },
-        "orientation": values["orientation"],
-        "stage_seconds": seconds,
-        "parts": [
-            {
-                "name": p.name,
-                "triangles": p.triangles,
-                "offset_mm": p.offset_mm,
-                "size_mm": p.size_mm,
-                "rotation_deg": p.rotation_deg,
-            }
-            for p in model.parts
-        ],
-        "mesh_repairs": model.repairs.summary(),
-        "section_repairs": {
-            "joined_ends": repairs.joined_ends,
-            "closed_gaps": repairs.closed_gaps,
-            "wide_gaps": repairs.wide_gaps,
-            "widest_gap_mm": round(repairs.widest_gap_mm, 3),
-            "layers_repaired": repairs.layers_repaired,
-        },
-        "warnings": [*model.warnings, *plan.warnings, *stack.warnings, *toolpaths.warnings],
-    }

@@ -10,7 +10,7 @@ import numpy as np
 
 from pentaslice.geometry.tolerance import DEFAULT_TOLERANCE, Tolerance
 from pentaslice.geometry.types import FloatArray
-from pentaslice.layers import Layer, LayerStack
+from pentaslice.layers import Layer, LayerCover, LayerStack
 from pentaslice.stages.paths.bridges import bridge_lines, island_bridges
 from pentaslice.stages.paths.infill import Owned, infill_lines, skin_lines
 from pentaslice.stages.paths.island import IslandPlan, plan_island
@@ -214,9 +214,10 @@ def _plan_layer(
     support: SupportSettings | None,
     simplify_mm: float,
     below: _Under | None,
+    on_bed: bool,
 ) -> tuple[LayerPlan, FloatArray | None, int]:
     """Layer ``n``: its support first, then the part's islands (see ``plan_paths``)."""
-    width = s.first_layer_line_width_mm if n == 0 else s.line_width_mm
+    width = s.first_layer_line_width_mm if n == 0 and on_bed else s.line_width_mm
     spacing = line_spacing_mm(width, layer.height_mm)
     islands = [plan_island(part, mask, width, spacing, s) for part in parts(section)]
     if below is not None:
@@ -232,6 +233,15 @@ def _plan_layer(
     return plan, end, sum(i.thin_regions for i in islands)
 
 
+def _masks(coarse: list[mf.CrossSection], cover: LayerCover | None, s: PathSettings) -> list[SparseMask]:
+    """Where each layer may stay sparse: covered by ``top_layers`` above and ``bottom_layers`` below."""
+    if cover is None:
+        return sparse_masks(coarse, s.top_layers, s.bottom_layers)
+    whole = [area_section(a, MASK_SIMPLIFY_MM) for a in (*cover.below, *cover.layers, *cover.above)]
+    masks = sparse_masks(whole, s.top_layers, s.bottom_layers)
+    return masks[len(cover.below) : len(cover.below) + len(coarse)]
+
+
 def plan_paths(
     stack: LayerStack,
     settings: PathSettings,
@@ -239,6 +249,8 @@ def plan_paths(
     progress: Callable[[float], None] | None = None,
     support: SupportSettings | None = None,
     bridges: bool = True,
+    cover: LayerCover | None = None,
+    on_bed: bool = True,
 ) -> Toolpaths:
     """Ordered extrusions and travels for every layer of ``stack``.
 
@@ -251,21 +263,25 @@ def plan_paths(
     With ``bridges``, skin over air (over neither the layer below nor printed support) is printed as
     bridges: straight lines across the span, anchored at both ends (see ``bridges.py``); without, every
     skin keeps the alternating skin angle.
+    With ``cover`` (a five-axis component), skins follow the whole part's sections instead of the
+    stack's own, so faces another component will cover stay sparse. ``on_bed``: the first layer lies on
+    the bed (first-layer line width); a component standing on another one prints it like any layer.
     ``progress`` is called with the fraction of layers done (0..1].
     """
     sections = [area_section(layer.area, tol.simplify_mm) for layer in stack.layers]
     coarse = [section.simplify(MASK_SIMPLIFY_MM) for section in sections]
-    masks = sparse_masks(coarse, settings.top_layers, settings.bottom_layers)
+    masks = _masks(coarse, cover, settings)
     below = _Under(stack, coarse, support) if bridges else None
     tally = ThinTally()
     plans: list[LayerPlan] = []
     position: FloatArray | None = None
     for n, layer in enumerate(stack.layers):
         plan, position, thin = _plan_layer(
-            n, layer, sections[n], masks[n], position, settings, support, tol.simplify_mm, below
+            n, layer, sections[n], masks[n], position, settings, support, tol.simplify_mm, below, on_bed
         )
         plans.append(plan)
-        tally.add(layer.index, thin, settings.first_layer_line_width_mm if n == 0 else settings.line_width_mm)
+        width = settings.first_layer_line_width_mm if n == 0 and on_bed else settings.line_width_mm
+        tally.add(layer.index, thin, width)
         if progress is not None:
             progress((n + 1) / len(stack.layers))
     return Toolpaths(tuple(plans), tuple(tally.warnings(settings.gap_fill)))

@@ -18,7 +18,7 @@ from pentaslice.stages.slicing.supports import support_areas
 from pentaslice.supports import SupportPlan
 from pentaslice_contracts import MeshError, SliceSettings, SupportSettings
 
-__all__ = ["slice_layers"]
+__all__ = ["sections_at", "slice_layers"]
 
 Progress = Callable[[float], None]
 
@@ -121,3 +121,17 @@ def slice_layers(
             " lines; check those layers or repair the mesh"
         )
     return LayerStack(tuple(layers), repairs, tuple(warnings))
+
+
+def sections_at(mesh: Mesh, z_mm: FloatArray, settings: SliceSettings, tol: Tolerance = DEFAULT_TOLERANCE) -> list[Area]:
+    """The sections of ``mesh`` at the planes z = ``z_mm`` ((k,) float64 mm, anywhere: empty off the mesh).
+
+    Planes that graze a vertex are moved off it by the tolerance's plane offset, as in slicing.
+    """
+    if len(z_mm) == 0:
+        return []
+    planes = clear_planes(mesh.vertices[:, 2], np.asarray(z_mm, dtype=np.float64), tol.plane_offset_mm)
+    unique, inverse = np.unique(planes, return_inverse=True)
+    chains = link_sections(mesh, unique)
+    sections, _, _ = _plane_sections(chains, len(unique), settings, tol, None)
+    return [from_cross_section(sections[inverse[k]], tol.min_area_mm2) for k in range(len(planes))]

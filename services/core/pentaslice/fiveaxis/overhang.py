@@ -1,0 +1,40 @@
+"""What still overhangs after segmentation: surface facing down beyond the limit, seen from its own component."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pentaslice.fiveaxis.components import ON_PLANE_MM, Component, ComponentTree
+from pentaslice.fiveaxis.types import CutPlane
+from pentaslice.geometry.types import FloatArray
+
+
+def _on_plane(centres: FloatArray, normals: FloatArray, plane: CutPlane) -> FloatArray:
+    """Faces lying in ``plane`` (a cut face: inside the finished part, not an overhang)."""
+    return (np.abs(plane.side(centres)) < 10 * ON_PLANE_MM) & (np.abs(normals @ plane.normal) > 1.0 - 1e-6)
+
+
+def component_overhang_mm2(component: Component, cuts: list[CutPlane], overhang_deg: float, bed_z: float = 0.0) -> float:
+    """Area (mm^2) of ``component``'s surface facing down more than ``overhang_deg`` from its build direction's walls.
+
+    A face overhangs when its outward normal is within (90 - ``overhang_deg``) degrees of straight
+    down (minus the build direction). Faces on a cut plane (the component's base, its children's
+    bases) and faces on the bed do not count.
+    """
+    tri = component.mesh.triangles
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    doubled = np.linalg.norm(cross, axis=1)
+    normals = cross / np.maximum(doubled, 1e-300)[:, None]
+    centres = tri.mean(axis=1)
+    down = normals @ component.build_direction < -np.cos(np.radians(overhang_deg)) - 1e-9
+    on_bed = (np.abs(centres[:, 2] - bed_z) < 10 * ON_PLANE_MM) & (normals[:, 2] < -1.0 + 1e-6)
+    inside = on_bed
+    for plane in cuts:
+        inside = inside | _on_plane(centres, normals, plane)
+    return float(doubled[down & ~inside].sum() / 2.0)
+
+
+def residual_overhang_mm2(tree: ComponentTree, overhang_deg: float) -> list[float]:
+    """Per component (in tree order), the overhanging area left (see ``component_overhang_mm2``)."""
+    cuts = [c.plane for c in tree.components if c.plane is not None]
+    return [component_overhang_mm2(c, cuts, overhang_deg) for c in tree.components]

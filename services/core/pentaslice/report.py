@@ -1,0 +1,168 @@
+"""The job report: what was printed and how, built from the stage values (in process or from artifacts)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from pentaslice import __version__
+from pentaslice.layers import LayerStack
+from pentaslice.model import LoadedModel
+from pentaslice.stages.gcode import GcodeProgram
+from pentaslice.supports import SupportPlan
+from pentaslice.toolpaths import Extrusion, Role, Toolpaths, bead_area_mm2
+from pentaslice_contracts import PrinterProfile, Settings
+
+
+def support_filament_mm(toolpaths: Toolpaths, settings: Settings, profile: PrinterProfile) -> float:
+    """Filament the support extrusions take, as the G-code writer meters it (bead volume / filament area)."""
+    volume = sum(
+        move.length_mm * bead_area_mm2(move.width_mm, move.height_mm)
+        for plan in toolpaths.layers
+        for move in plan.moves
+        if isinstance(move, Extrusion) and move.role in (Role.SUPPORT, Role.SUPPORT_INTERFACE)
+    )
+    filament_area = float(np.pi) * (profile.filament_diameter_mm / 2.0) ** 2
+    return volume * settings.gcode.extrusion_multiplier_ratio / filament_area
+
+
+def estimate_dict(gcode: GcodeProgram, support_filament_mm: float) -> dict[str, Any]:
+    est = gcode.estimate
+    return {
+        "print_time_s": round(est.print_time_s, 1),
+        "filament_mm": round(est.filament_mm, 1),
+        "filament_mm3": round(est.filament_mm3, 1),
+        "filament_g": round(est.filament_g, 2),
+        "support_filament_mm": round(support_filament_mm, 1),
+        "gcode_lines": gcode.lines,
+    }
+
+
+def planar_report(values: Mapping[str, Any], estimate: Mapping[str, Any], seconds: dict[str, float]) -> dict[str, Any]:
+    model: LoadedModel = values["model"]
+    stack: LayerStack = values["layers"]
+    toolpaths: Toolpaths = values["toolpaths"]
+    plan: SupportPlan = values["supports"]
+    repairs = stack.repairs
+    return {
+        "pentaslice_version": __version__,
+        "layers": len(stack.layers),
+        "height_mm": round(stack.height_mm, 4),
+        **estimate,
+        "support_volume_mm3": round(plan.volume_mm3, 1),
+        "support_contact_mm2": round(plan.contact_mm2, 1),
+        "supports": {
+            "style": plan.style,
+            "volume_mm3": round(plan.volume_mm3, 1),
+            "contact_mm2": round(plan.contact_mm2, 1),
+            "bridged_mm2": round(plan.bridged_mm2, 1),
+            "columns": len(plan.columns),
+            "branches": len(plan.tree),
+        },
+        "orientation": values["orientation"],
+        "stage_seconds": seconds,
+        "parts": [
+            {
+                "name": p.name,
+                "triangles": p.triangles,
+                "offset_mm": p.offset_mm,
+                "size_mm": p.size_mm,
+                "rotation_deg": p.rotation_deg,
+            }
+            for p in model.parts
+        ],
+        "mesh_repairs": model.repairs.summary(),
+        "section_repairs": {
+            "joined_ends": repairs.joined_ends,
+            "closed_gaps": repairs.closed_gaps,
+            "wide_gaps": repairs.wide_gaps,
+            "widest_gap_mm": round(repairs.widest_gap_mm, 3),
+            "layers_repaired": repairs.layers_repaired,
+        },
+        "warnings": [*model.warnings, *plan.warnings, *stack.warnings, *toolpaths.warnings],
+    }
+
+
+def collisions_dict(found: Any) -> dict[str, Any]:
+    """The collision check's result for the report (``fiveaxis.collision.CollisionReport``)."""
+    return {
+        "count": int(found.count),
+        "checked_layers": int(found.checked_layers),
+        "first": [
+            {"component": c.component, "layer": c.layer_index, "kind": c.kind, "point_mm": [round(float(v), 3) for v in c.point]}
+            for c in found.collisions
+        ],
+    }
+
+
+def _savings(ours: Mapping[str, Any], baseline: Mapping[str, Any] | None) -> dict[str, Any] | None:
+    if not baseline:
+        return None
+    with_support, without = baseline["with_supports"], baseline["without_supports"]
+
+    def ratio(key: str, other: Mapping[str, Any]) -> float | None:
+        return round(float(ours[key]) / float(other[key]), 4) if other.get(key) else None
+
+    return {
+        "material_vs_supports_ratio": ratio("filament_mm", with_support),
+        "time_vs_supports_ratio": ratio("print_time_s", with_support),
+        "material_vs_no_supports_ratio": ratio("filament_mm", without),
+        "time_vs_no_supports_ratio": ratio("print_time_s", without),
+    }
+
+
+def fiveaxis_report(values: Mapping[str, Any], seconds: dict[str, float]) -> dict[str, Any]:
+    """The report of a five-axis job: the components, what still overhangs, collisions and the 3-axis baseline."""
+    from pentaslice.fiveaxis.frames import table_angles
+
+    model: LoadedModel = values["model"]
+    seg = values["components"]
+    toolpaths: Toolpaths = values["toolpaths"]
+    estimate = values["estimate"]
+    layers_of = np.bincount([p.component for p in toolpaths.layers], minlength=len(seg.tree.components))
+    overhang = seg.residual_overhang_mm2
+    components = []
+    for c in seg.tree.components:
+        a, cc = table_angles(c.build_direction)
+        components.append(
+            {
+                "index": c.index,
+                "parent": c.parent,
+                "cut": None if c.plane is None else c.plane.kind,
+                "plane_point_mm": None if c.plane is None else [round(float(v), 3) for v in c.plane.point],
+                "plane_normal": None if c.plane is None else [round(float(v), 5) for v in c.plane.normal],
+                "build_direction": [round(float(v), 5) for v in c.build_direction],
+                "a_deg": round(float(np.degrees(a)), 3),
+                "c_deg": round(float(np.degrees(cc)), 3),
+                "volume_mm3": round(c.volume_mm3, 1),
+                "layers": int(layers_of[c.index]),
+                "residual_overhang_mm2": round(overhang[c.index], 1),
+            }
+        )
+    baseline = values.get("baseline")
+    return {
+        "pentaslice_version": __version__,
+        "mode": "five-axis",
+        "layers": len(toolpaths.layers),
+        **estimate,
+        "components": components,
+        "residual_overhang_mm2": round(sum(overhang), 1),
+        "collisions": values["collisions"],
+        "baseline": None if baseline is None else {**baseline, "savings": _savings(estimate, baseline)},
+        "segmentation": {
+            "surface_points": seg.surface_points,
+            "supervoxels": seg.supervoxels,
+            "concave_edge_points": seg.concave_edge_points,
+            "planes": len(seg.planes),
+        },
+        "orientation": values["orientation"],
+        "stage_seconds": seconds,
+        "parts": [
+            {"name": p.name, "triangles": p.triangles, "offset_mm": p.offset_mm, "size_mm": p.size_mm, "rotation_deg": p.rotation_deg}
+            for p in model.parts
+        ],
+        "mesh_repairs": model.repairs.summary(),
+        "warnings": [*model.warnings, *seg.warnings, *toolpaths.warnings],
+    }

@@ -1,0 +1,110 @@
+"""``segment_branches``: cut a part at its concave joints and at the overhanging turns of its skeleton.
+
+1. The surface as an oriented point cloud: the input cloud, or samples of the mesh.
+2. Concave joints between supervoxels give the first planes (``fiveaxis.concavity``).
+3. Each component's L1-medial skeleton gives planes where it turns away from the component's build
+   direction (``fiveaxis.skeleton``); cutting there repeats until no component turns too far.
+4. The planes cut the mesh into a component tree (``fiveaxis.components``), in print order.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pentaslice.fiveaxis.components import Component, split_components
+from pentaslice.fiveaxis.concavity import concave_joints
+from pentaslice.fiveaxis.normals import prepare_cloud
+from pentaslice.fiveaxis.overhang import residual_overhang_mm2
+from pentaslice.fiveaxis.sampling import sample_surface
+from pentaslice.fiveaxis.segmentation import Segmentation
+from pentaslice.fiveaxis.skeleton import l1_medial_skeleton, turn_planes
+from pentaslice.fiveaxis.types import CutPlane
+from pentaslice.geometry.types import FloatArray, Mesh, PointCloud
+from pentaslice_contracts.errors import MeshError
+from pentaslice_contracts.settings import FiveAxisSettings
+
+SKELETON_SAMPLES = 1000
+"""Down-sampled points the L1-medial skeleton contracts (the paper's few hundred to a thousand)."""
+MIN_COMPONENT_POINTS = 2000
+SKELETON_ROUNDS = 3
+"""Cutting at skeleton turns, then looking again at the new components, this many times at most."""
+
+
+def _reachable(plane: CutPlane, tilt_limit_deg: float) -> bool:
+    return bool(plane.normal[2] >= np.cos(np.radians(tilt_limit_deg)) - 1e-9)
+
+
+def _component_start(component: Component) -> FloatArray:
+    if component.plane is not None:
+        return component.plane.point
+    vertices = component.mesh.vertices
+    low = vertices[:, 2] <= vertices[:, 2].min() + 1e-6
+    return np.asarray(vertices[low].mean(axis=0))
+
+
+def _skeleton_planes(component: Component, settings: FiveAxisSettings, seed: int) -> list[CutPlane]:
+    count = max(MIN_COMPONENT_POINTS, settings.sample_points // 4)
+    cloud = sample_surface(component.mesh, count, seed)
+    skeleton = l1_medial_skeleton(cloud.points, SKELETON_SAMPLES, seed)
+    radius = float(np.median(skeleton.radius_mm)) if len(skeleton.radius_mm) else 1.0
+    planes = turn_planes(
+        skeleton,
+        _component_start(component),
+        component.build_direction,
+        settings.skeleton_turn_deg,
+        min_length_mm=max(2.0 * radius, 1.0),
+    )
+    return list(planes)
+
+
+def segment_branches(
+    mesh: Mesh, settings: FiveAxisSettings, max_tilt_deg: float, cloud: PointCloud | None = None, name: str = "model"
+) -> Segmentation:
+    """Components of ``mesh`` (a closed solid in part coordinates on z = 0) for support-free printing.
+
+    ``cloud``: the surface as given (a point-cloud input); None samples the mesh. ``max_tilt_deg``:
+    the largest build-direction tilt the table reaches. Raises MeshError when the cloud is unusable
+    (see ``prepare_cloud``) or the mesh is not closed.
+    """
+    surface = cloud if cloud is not None else sample_surface(mesh, settings.sample_points, 0)
+    prepared = prepare_cloud(surface, settings, name)
+    points, normals = prepared.cloud.points, prepared.cloud.normals
+    assert normals is not None
+    joints = concave_joints(points, normals, settings)
+    warnings = list(prepared.warnings)
+    planes: list[CutPlane] = []
+    for plane in joints.planes:
+        if _reachable(plane, max_tilt_deg):
+            planes.append(plane)
+        else:
+            warnings.append(_unreachable(plane, max_tilt_deg))
+    tree = split_components(mesh, planes)
+    for round_ in range(SKELETON_ROUNDS):
+        found = [p for c in tree.components for p in _skeleton_planes(c, settings, round_)]
+        new = [p for p in found if not any(_same_plane(p, q) for q in planes)]
+        usable = [p for p in new if _reachable(p, max_tilt_deg)]
+        warnings.extend(_unreachable(p, max_tilt_deg) for p in new if not _reachable(p, max_tilt_deg))
+        if not usable:
+            break
+        planes.extend(usable)
+        tree = split_components(mesh, planes)
+    warnings.extend(tree.warnings)
+    if len(tree.components) == 0:
+        raise MeshError(f"{name}: segmentation left no component to print")
+    overhang = tuple(residual_overhang_mm2(tree, settings.overhang_angle_deg))
+    return Segmentation(
+        tree, tuple(planes), len(points), joints.supervoxels, len(joints.edge_points), overhang, tuple(warnings)
+    )
+
+
+def _same_plane(a: CutPlane, b: CutPlane) -> bool:
+    return bool(float(a.normal @ b.normal) > 0.98 and abs(float(a.side(b.point[None])[0])) < 1.0)
+
+
+def _unreachable(plane: CutPlane, limit_deg: float) -> str:
+    tilt = float(np.degrees(np.arccos(np.clip(plane.normal[2], -1.0, 1.0))))
+    where = ", ".join(f"{c:.1f}" for c in plane.point)
+    return (
+        f"the {plane.kind} cut at ({where}) mm would need the table tilted {tilt:.0f} degrees, beyond its"
+        f" {limit_deg:.0f}-degree limit, so that branch prints in its parent's direction"
+    )
