@@ -18,7 +18,8 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from pentaslice.geometry.types import Mesh
-from pentaslice.stages.load import LoadedModel, MeshRepairs, ModelSource, load_model
+from pentaslice.stages.load import LoadedModel, MeshRepairs, ModelSource, load_model, load_parts
+from pentaslice_contracts.settings import LoadSettings
 from pentaslice.stages.load.arrays import group_rows
 from pentaslice.stages.load.readers import read_mesh
 from pentaslice.stages.load.repair import _index_exact
@@ -187,18 +188,29 @@ def test_meshes_that_cannot_be_printed_are_refused() -> None:
     assert "degenerate" in expect(MeshError, ("needles.stl", stl(square, np.array([[0, 0, 1], [2, 3, 3]]))))
 
 
-@pytest.mark.parametrize("file_type", ["ply", "xyz", "pcd"])
-def test_point_clouds_are_not_sliced_yet(file_type: str) -> None:
+@pytest.mark.parametrize("file_type", ["ply", "xyz"])
+def test_a_point_cloud_with_too_few_points_is_refused(file_type: str) -> None:
     points = np.random.default_rng(0).random((50, 3))
     if file_type == "ply":
         header = "ply\nformat ascii 1.0\nelement vertex 50\nproperty float x\nproperty float y\nproperty float z\n"
         data = (header + "end_header\n" + "".join(f"{x} {y} {z}\n" for x, y, z in points)).encode()
-    elif file_type == "xyz":
-        data = "".join(f"{x} {y} {z}\n" for x, y, z in points).encode()
     else:
-        data = b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nPOINTS 50\nDATA ascii\n0 0 0\n"
+        data = "".join(f"{x} {y} {z}\n" for x, y, z in points).encode()
     message = expect(MeshError, (f"scan.{file_type}", data))
-    assert "point cloud" in message and "not supported for planar slicing yet" in message
+    assert f"scan.{file_type} has only 50 points" in message and "sample the surface more densely" in message
+
+
+def test_a_point_cloud_becomes_the_closed_surface_through_its_samples() -> None:
+    solid = box((30.0, 20.0, 10.0))
+    points, index = trimesh.sample.sample_surface(solid, 40_000, seed=3)
+    normals = solid.face_normals[index]
+    rows = np.hstack([points, normals])
+    data = "".join(" ".join(f"{v:.5f}" for v in row) + "\n" for row in rows).encode()
+    part = load_parts([ModelSource("scan.xyz", data)], LoadSettings()).parts[0]
+    assert part.cloud is not None and len(part.cloud) == pytest.approx(40_000, rel=0.01)
+    tm = trimesh.Trimesh(part.mesh.vertices, part.mesh.faces, process=False)
+    assert tm.is_watertight and tm.volume == pytest.approx(6000.0, rel=0.03)
+    assert np.allclose(tm.bounds, solid.bounds, atol=0.5)  # sharp edges come out slightly rounded
 
 
 def test_too_large_for_the_build_volume_says_by_how_much() -> None:

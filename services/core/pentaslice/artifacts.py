@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from pentaslice.geometry.types import Area, Island, Loop, Mesh
+from pentaslice.geometry.types import Area, Island, Loop, Mesh, PointCloud
 from pentaslice.layers import Layer, LayerStack, SectionRepairs
 from pentaslice.model import LoadedModel, LoadedParts, MeshRepairs, ModelPart, PlacedPart
 from pentaslice.supports import SupportColumns, SupportPlan, TreeBranches
@@ -53,7 +53,8 @@ def encode_model(model: LoadedModel) -> bytes:
         "repairs": asdict(model.repairs),
         "warnings": list(model.warnings),
     }
-    return _pack(meta, vertices=model.mesh.vertices, faces=model.mesh.faces)
+    cloud = {} if model.cloud is None else {"cloud": _cloud_array(model.cloud)}
+    return _pack(meta, vertices=model.mesh.vertices, faces=model.mesh.faces, **cloud)
 
 
 def decode_model(data: bytes) -> LoadedModel:
@@ -69,7 +70,11 @@ def decode_model(data: bytes) -> LoadedModel:
         for p in meta["parts"]
     )
     return LoadedModel(
-        Mesh(arrays["vertices"], arrays["faces"]), parts, MeshRepairs(**meta["repairs"]), tuple(meta["warnings"])
+        Mesh(arrays["vertices"], arrays["faces"]),
+        parts,
+        MeshRepairs(**meta["repairs"]),
+        tuple(meta["warnings"]),
+        _cloud(arrays.get("cloud")),
     )
 
 
@@ -93,17 +98,31 @@ def encode_parts(loaded: LoadedParts) -> bytes:
     vertices = np.vstack([p.mesh.vertices for p in loaded.parts]) if loaded.parts else np.zeros((0, 3))
     faces = np.vstack([p.mesh.faces for p in loaded.parts]) if loaded.parts else np.zeros((0, 3), np.int64)
     face_counts = np.array([len(p.mesh.faces) for p in loaded.parts], dtype=np.int64)
-    return _pack(meta, vertices=vertices, faces=faces, face_counts=face_counts)
+    clouds = {f"cloud_{k}": _cloud_array(p.cloud) for k, p in enumerate(loaded.parts) if p.cloud is not None}
+    return _pack(meta, vertices=vertices, faces=faces, face_counts=face_counts, **clouds)
+
+
+def _cloud_array(cloud: PointCloud) -> NDArray[np.float64]:
+    normals = cloud.normals if cloud.normals is not None else np.full_like(cloud.points, np.nan)
+    return np.hstack([cloud.points, normals])
+
+
+def _cloud(array: NDArray[Any] | None) -> PointCloud | None:
+    if array is None:
+        return None
+    normals = None if np.isnan(array[:, 3:]).any() else array[:, 3:]
+    return PointCloud(array[:, :3], normals)
 
 
 def decode_parts(data: bytes) -> LoadedParts:
     meta, a = _unpack(data, "parts")
     parts = []
     v_start = f_start = 0
-    for entry, face_count in zip(meta["parts"], a["face_counts"], strict=True):
+    for k, (entry, face_count) in enumerate(zip(meta["parts"], a["face_counts"], strict=True)):
         v_end, f_end = v_start + int(entry["vertices"]), f_start + int(face_count)
         mesh = Mesh(a["vertices"][v_start:v_end], a["faces"][f_start:f_end])
-        parts.append(ModelPart(entry["name"], mesh, MeshRepairs(**entry["repairs"]), tuple(entry["warnings"])))
+        repairs = MeshRepairs(**entry["repairs"])
+        parts.append(ModelPart(entry["name"], mesh, repairs, tuple(entry["warnings"]), _cloud(a.get(f"cloud_{k}"))))
         v_start, f_start = v_end, f_end
     return LoadedParts(tuple(parts))
 

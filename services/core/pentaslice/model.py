@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
-from pentaslice.geometry.types import Mesh
+from pentaslice.geometry.types import Mesh, PointCloud
 
 
 @dataclass(frozen=True)
@@ -86,22 +86,32 @@ class PlacedPart:
 
 @dataclass(frozen=True)
 class LoadedModel:
-    """Every input part repaired, placed on the bed and joined into one mesh."""
+    """Every input part repaired, placed on the bed and joined into one mesh.
+
+    cloud: for a point-cloud input, its samples with outward normals, placed like the mesh (the mesh
+    is then the closed surface made from them).
+    """
 
     mesh: Mesh
     parts: tuple[PlacedPart, ...]
     repairs: MeshRepairs
     warnings: tuple[str, ...]
+    cloud: PointCloud | None = None
 
 
 @dataclass(frozen=True)
 class ModelPart:
-    """One input part after reading and repair, in its file's own orientation, not yet placed."""
+    """One input part after reading and repair, in its file's own orientation, not yet placed.
+
+    cloud: a point-cloud input's cleaned samples with outward normals; its ``mesh`` is then the
+    closed surface reconstructed from them (``fiveaxis.reconstruct``).
+    """
 
     name: str
     mesh: Mesh
     repairs: MeshRepairs
     warnings: tuple[str, ...] = ()
+    cloud: PointCloud | None = None
 
 
 @dataclass(frozen=True)

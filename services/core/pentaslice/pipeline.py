@@ -13,10 +13,11 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from pentaslice import __version__, artifacts, artifacts_fiveaxis, report
+from pentaslice.fiveaxis.frames import moved_like
 from pentaslice.geometry.tolerance import DEFAULT_TOLERANCE, Tolerance
 from pentaslice.layers import LayerStack
 from pentaslice.stages.gcode import GcodeProgram, write_gcode
@@ -53,7 +54,7 @@ class Stage:
 
 
 def _ingest(job: Job, values: Mapping[str, Any], progress: Progress | None) -> dict[str, Any]:
-    return {"parts": load_parts(values["sources"], job.settings.load, job.tol)}
+    return {"parts": load_parts(values["sources"], job.settings.load, job.tol, job.settings.fiveaxis)}
 
 
 def _orient(job: Job, values: Mapping[str, Any], progress: Progress | None) -> dict[str, Any]:
@@ -117,7 +118,11 @@ def _place(job: Job, values: Mapping[str, Any], progress: Progress | None) -> di
         first_layer_mm=s.slice.first_layer_height_mm,
         supported=False,
     )
-    return {"model": oriented.model, "orientation": list(oriented.orientation)}
+    part = values["parts"].parts[0]
+    model = oriented.model
+    if part.cloud is not None:
+        model = replace(model, cloud=moved_like(part.cloud, part.mesh.vertices, model.mesh.vertices))
+    return {"model": model, "orientation": list(oriented.orientation)}
 
 
 def _segment(job: Job, values: Mapping[str, Any], progress: Progress | None) -> dict[str, Any]:
@@ -125,7 +130,8 @@ def _segment(job: Job, values: Mapping[str, Any], progress: Progress | None) -> 
     from pentaslice.stages.segment import segment_branches
 
     tilt = job.profile.table.a_max_deg if job.profile.table is not None else 0.0
-    return {"components": segment_branches(values["model"].mesh, job.settings.fiveaxis, tilt)}
+    model = values["model"]
+    return {"components": segment_branches(model.mesh, job.settings.fiveaxis, tilt, model.cloud)}
 
 
 def _slice_components(job: Job, values: Mapping[str, Any], progress: Progress | None) -> dict[str, Any]:

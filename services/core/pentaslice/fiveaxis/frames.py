@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pentaslice.geometry.types import FloatArray
+from pentaslice.geometry.types import FloatArray, PointCloud
 
 UPRIGHT_TILT = 1e-9
 """Below this |sin(A)| the direction is +Z and C is free (0 is taken)."""
@@ -32,3 +32,17 @@ def frame_rotation(direction: FloatArray) -> FloatArray:
     rz = np.array([[cc, -sc, 0.0], [sc, cc, 0.0], [0.0, 0.0, 1.0]])
     out: FloatArray = rx @ rz
     return out
+
+
+def moved_like(cloud: PointCloud, before: FloatArray, after: FloatArray) -> PointCloud:
+    """``cloud`` moved by the rigid motion that took ``before`` to ``after`` ((n, 3) mm, the same points).
+
+    Placement turns and shifts a part's mesh; its point cloud must follow. The motion is recovered
+    from the mesh (Kabsch: SVD of the centred cross-covariance), so placement need not know about clouds.
+    """
+    src_c, dst_c = before.mean(axis=0), after.mean(axis=0)
+    u, _, vt = np.linalg.svd((before - src_c).T @ (after - dst_c))
+    flip = np.diag([1.0, 1.0, float(np.sign(np.linalg.det(vt.T @ u.T)))])
+    rotation = vt.T @ flip @ u.T
+    normals = None if cloud.normals is None else cloud.normals @ rotation.T
+    return PointCloud((cloud.points - src_c) @ rotation.T + dst_c, normals)

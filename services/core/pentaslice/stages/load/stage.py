@@ -8,14 +8,16 @@ import numpy as np
 
 from pentaslice.geometry.tolerance import DEFAULT_TOLERANCE, Tolerance
 from pentaslice.geometry.types import FloatArray
-from pentaslice.model import LoadedModel, LoadedParts, ModelPart, ModelSource
+from pentaslice.geometry.types import PointCloud
+from pentaslice.model import LoadedModel, LoadedParts, MeshRepairs, ModelPart, ModelSource
 from pentaslice.placement import place_parts
+from pentaslice.stages.load.clouds import ply_is_point_cloud, read_point_cloud
 from pentaslice.stages.load.readers import read_mesh
 from pentaslice.stages.load.repair import repair_mesh
 from pentaslice_contracts.errors import InputError, MeshError
 from pentaslice_contracts.formats import SNIFF_BYTES, sniff_format
 from pentaslice_contracts.profiles import PrinterProfile
-from pentaslice_contracts.settings import LoadSettings
+from pentaslice_contracts.settings import FiveAxisSettings, LoadSettings
 
 UNIT_TO_MM = {"mm": 1.0, "in": 25.4, "m": 1000.0}
 _ZERO_VOLUME_RATIO = 1e-9
@@ -24,15 +26,21 @@ _TINY_MM = 1.0
 
 
 def load_parts(
-    sources: Iterable[ModelSource], settings: LoadSettings, tol: Tolerance = DEFAULT_TOLERANCE
+    sources: Iterable[ModelSource],
+    settings: LoadSettings,
+    tol: Tolerance = DEFAULT_TOLERANCE,
+    cloud_settings: FiveAxisSettings | None = None,
 ) -> LoadedParts:
     """Read and repair every source, each in its file's own orientation (not placed yet).
 
     ``sources`` is iterated once: an iterator that reads each file when asked holds only one
-    file's bytes at a time. Raises InputError for files that cannot be read and MeshError for
-    models that cannot be printed (no triangles, non-finite, zero volume).
+    file's bytes at a time. A point cloud (XYZ, PCD, a PLY without faces) is cleaned and given
+    outward normals by ``cloud_settings`` and becomes the closed surface through its samples.
+    Raises InputError for files that cannot be read and MeshError for models that cannot be
+    printed (no triangles, non-finite, zero volume, an unusable cloud).
     """
-    parts = tuple(_load_part(source, settings, tol) for source in sources)
+    clouds = cloud_settings or FiveAxisSettings()
+    parts = tuple(_load_part(source, settings, clouds, tol) for source in sources)
     if not parts:
         raise InputError("no input model given")
     return LoadedParts(parts)
@@ -51,8 +59,25 @@ def load_model(
     return place_parts(load_parts(sources, settings, tol).parts, settings.arrange_spacing_mm, profile)
 
 
-def _load_part(source: ModelSource, settings: LoadSettings, tol: Tolerance) -> ModelPart:
+def _load_cloud(source: ModelSource, file_format: str, settings: LoadSettings, clouds: FiveAxisSettings) -> ModelPart:
+    # imported here: scikit-image and the normal estimation are needed for point clouds only
+    from pentaslice.fiveaxis.normals import prepare_cloud
+    from pentaslice.fiveaxis.reconstruct import surface_from_cloud
+
+    raw = read_point_cloud(source.name, source.data, file_format)
+    scale = UNIT_TO_MM[settings.units] * settings.scale_ratio
+    cloud = PointCloud(raw.cloud.points * scale, raw.cloud.normals)
+    prepared = prepare_cloud(cloud, clouds, source.name)
+    mesh = surface_from_cloud(prepared.cloud, prepared.spacing_mm, source.name)
+    size = mesh.bounds[1] - mesh.bounds[0]
+    _check_volume(source.name, size, float(np.prod(size)), DEFAULT_TOLERANCE)
+    return ModelPart(source.name, mesh, MeshRepairs(), (*raw.warnings, *prepared.warnings), prepared.cloud)
+
+
+def _load_part(source: ModelSource, settings: LoadSettings, clouds: FiveAxisSettings, tol: Tolerance) -> ModelPart:
     file_format = sniff_format(source.name, source.data[:SNIFF_BYTES])
+    if file_format in ("xyz", "pcd") or (file_format == "ply" and ply_is_point_cloud(source.data)):
+        return _load_cloud(source, file_format, settings, clouds)
     repaired = repair_mesh(
         source.name,
         read_mesh(source.name, source.data, file_format),

@@ -62,16 +62,19 @@ def segment_branches(
 ) -> Segmentation:
     """Components of ``mesh`` (a closed solid in part coordinates on z = 0) for support-free printing.
 
-    ``cloud``: the surface as given (a point-cloud input); None samples the mesh. ``max_tilt_deg``:
+    ``cloud``: the surface as given (a point-cloud input, cleaned and with outward normals); None
+    samples the mesh. ``max_tilt_deg``:
     the largest build-direction tilt the table reaches. Raises MeshError when the cloud is unusable
     (see ``prepare_cloud``) or the mesh is not closed.
     """
-    surface = cloud if cloud is not None else sample_surface(mesh, settings.sample_points, 0)
-    prepared = prepare_cloud(surface, settings, name)
-    points, normals = prepared.cloud.points, prepared.cloud.normals
-    assert normals is not None
+    if cloud is not None and cloud.normals is not None:
+        points, normals, notes = cloud.points, cloud.normals, ()  # cleaned and oriented when it was loaded
+    else:
+        prepared = prepare_cloud(sample_surface(mesh, settings.sample_points, 0), settings, name)
+        points, normals, notes = prepared.cloud.points, prepared.cloud.normals, prepared.warnings
+        assert normals is not None
     joints = concave_joints(points, normals, settings)
-    warnings = list(prepared.warnings)
+    warnings = list(notes)
     planes: list[CutPlane] = []
     for plane in joints.planes:
         if _reachable(plane, max_tilt_deg):
