@@ -47,7 +47,7 @@ def test_a_frame_turns_the_build_direction_up(direction: tuple[float, float, flo
     rotation = frame_rotation(n)
     assert np.allclose(rotation @ n, [0, 0, 1], atol=1e-12)
     assert np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-12)
-    a, c = table_angles(n)
+    a, _ = table_angles(n)
     assert np.isclose(np.cos(a), n[2])
 
 

@@ -19,7 +19,6 @@ from scipy.sparse.csgraph import connected_components
 
 from pentaslice.geometry.types import Mesh
 from pentaslice.stages.load import LoadedModel, MeshRepairs, ModelSource, load_model, load_parts
-from pentaslice_contracts.settings import LoadSettings
 from pentaslice.stages.load.arrays import group_rows
 from pentaslice.stages.load.readers import read_mesh
 from pentaslice.stages.load.repair import _index_exact

@@ -14,6 +14,7 @@ from pentaslice_contracts.formats import sniff_format
 from pentaslice_contracts.jobs import JobEvent, JobRecord, JobStatus, task_name
 from pentaslice_contracts.profiles import PrinterProfile, builtin_profiles, load_profile
 from pentaslice_contracts.settings import (
+    FiveAxisSettings,
     GcodeSettings,
     LoadSettings,
     OrientSettings,
@@ -21,7 +22,6 @@ from pentaslice_contracts.settings import (
     Settings,
     SliceSettings,
     SupportSettings,
-    FiveAxisSettings,
     apply_overrides,
     preset,
     preset_names,
@@ -29,6 +29,7 @@ from pentaslice_contracts.settings import (
 )
 
 __all__ = [
+    "FiveAxisSettings",
     "GcodeSettings",
     "InputError",
     "JobEvent",
@@ -44,7 +45,6 @@ __all__ = [
     "SettingsError",
     "SliceSettings",
     "SupportSettings",
-    "FiveAxisSettings",
     "apply_overrides",
     "builtin_profiles",
     "load_profile",

@@ -2,6 +2,15 @@
 
 Built-in profiles are JSON files in ``profiles/``; a user profile is a JSON file of the same shape
 (missing fields take the defaults below).
+
+Kinematics ``xyz``: machine X Y Z are the part coordinates. Kinematics ``xyzac-trt`` (a table that
+tilts about X, axis A, and turns about Z, axis C, carrying the part): part coordinates are fixed to
+the C table and equal machine coordinates at A = C = 0. With ``a`` a point on the A axis, ``c`` a
+point on the C axis at A = 0 (``TableAxes.a_axis_point_mm``, ``c_axis_point_mm``) and sA, sC the
+rotation senses (``a_sign``, ``c_sign``: +1 = right-handed about +X / +Z), the nozzle tip for part
+point p is ``q = a + Rx(sA*A) ((c - a) + Rz(sC*C) (p - c))`` and the tool axis in part coordinates
+is ``t = Rz(-sC*C) Rx(-sA*A) (0, 0, 1)``. The machine's XYZ work volume is [0, bed_x_mm] x
+[0, bed_y_mm] x [0, height_mm] in either case; the table's top is the plane part z = 0.
 """
 
 from __future__ import annotations
@@ -12,7 +21,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from pentaslice_contracts.errors import SettingsError
 
@@ -41,6 +50,48 @@ class MachineLimits(BaseModel):
     junction_deviation_mm: float = Field(0.013, gt=0.0, le=1.0)
 
 
+class TableAxes(BaseModel):
+    """The rotary table of an ``xyzac-trt`` machine: where its axes are, their limits and speeds."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    a_axis_point_mm: tuple[float, float, float] = Field(description="A point on the A (tilt, about X) axis.")
+    c_axis_point_mm: tuple[float, float, float] = Field(
+        description="A point on the C (turn, about Z) axis when A = 0; the table's centre is above it at z = 0."
+    )
+    a_sign: Literal[1, -1] = Field(1, description="+1 when a positive A turns the table right-handed about +X.")
+    c_sign: Literal[1, -1] = Field(1, description="+1 when a positive C turns the table right-handed about +Z.")
+    a_min_deg: float = Field(-90.0, ge=-180.0, le=0.0, description="Lowest A the table reaches.")
+    a_max_deg: float = Field(90.0, ge=0.0, le=180.0, description="Highest A the table reaches (C is unlimited).")
+    table_radius_mm: float = Field(60.0, gt=0.0, le=2500.0, description="Radius of the table's disc.")
+    max_speed_a_deg_s: float = Field(60.0, gt=0.0, le=100000.0, description="Fastest A rotation.")
+    max_speed_c_deg_s: float = Field(120.0, gt=0.0, le=100000.0, description="Fastest C rotation.")
+
+
+class NozzleBody(BaseModel):
+    """The shape the collision check keeps away from printed material and the table, around the tool axis.
+
+    A cone with its tip at the nozzle tip, then a cylinder (the carriage) up to ``carriage_height_mm``
+    above the tip; nothing is modelled above that.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    tip_cone_half_angle_deg: float = Field(40.0, gt=0.0, lt=90.0, description="Half-angle of the nozzle's tip cone.")
+    cone_length_mm: float = Field(8.0, gt=0.0, le=500.0, description="Height of the tip cone above the tip.")
+    carriage_radius_mm: float = Field(25.0, gt=0.0, le=1000.0, description="Radius of the carriage cylinder.")
+    carriage_height_mm: float = Field(40.0, gt=0.0, le=2000.0, description="Top of the carriage above the tip.")
+
+    @model_validator(mode="after")
+    def _carriage_above_cone(self) -> NozzleBody:
+        if self.carriage_height_mm < self.cone_length_mm:
+            raise ValueError(
+                f"carriage_height_mm ({self.carriage_height_mm:g}) must not be below cone_length_mm"
+                f" ({self.cone_length_mm:g}): the carriage sits on top of the tip cone"
+            )
+        return self
+
+
 class PrinterProfile(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
@@ -50,12 +101,22 @@ class PrinterProfile(BaseModel):
     bed_y_mm: float = Field(250.0, gt=0.0, le=5000.0)
     height_mm: float = Field(250.0, gt=0.0, le=5000.0)
     dialect: Literal["marlin", "reprapfirmware", "klipper"] = "marlin"
-    kinematics: Literal["xyz"] = "xyz"
+    kinematics: Literal["xyz", "xyzac-trt"] = "xyz"
     nozzle_diameter_mm: float = Field(0.4, gt=0.05, le=3.0)
     filament_diameter_mm: float = Field(1.75, gt=0.5, le=4.0)
     limits: MachineLimits = MachineLimits()
     start_gcode: str = DEFAULT_START_GCODE
     end_gcode: str = DEFAULT_END_GCODE
+    table: TableAxes | None = None
+    nozzle_body: NozzleBody = NozzleBody()
+
+    @model_validator(mode="after")
+    def _table_for_rotary_kinematics(self) -> PrinterProfile:
+        if self.kinematics == "xyzac-trt" and self.table is None:
+            raise ValueError(
+                "kinematics 'xyzac-trt' needs a 'table' (a_axis_point_mm, c_axis_point_mm, limits, radius, speeds)"
+            )
+        return self
 
 
 def _builtin_dir() -> Path:

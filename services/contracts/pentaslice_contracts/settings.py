@@ -319,7 +319,10 @@ class FiveAxisSettings(_Group):
     spatial_weight: float = Field(1.0, ge=0.0, le=10.0, description="Supervoxel distance: weight of position (w_s).")
     normal_weight: float = Field(4.0, ge=0.0, le=10.0, description="Supervoxel distance: weight of normals (w_n).")
     tilt_limit_deg: float = Field(
-        45.0, ge=0.0, le=90.0, description="Largest tilt of a segmentation plane's normal from its parent's build direction."
+        45.0,
+        ge=0.0,
+        le=90.0,
+        description="Largest tilt of a segmentation plane's normal from its parent's build direction.",
     )
     skeleton_turn_deg: float = Field(
         45.0,

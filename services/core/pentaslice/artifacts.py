@@ -285,7 +285,12 @@ def decode_toolpaths(data: bytes) -> Toolpaths:
     layers = tuple(
         LayerPlan(int(i), float(z), float(h), tuple(per_layer[int(i)]), int(c), axis)
         for i, z, h, c, axis in zip(
-            a["layer_index"], a["layer_z_mm"], a["layer_height_mm"], a["layer_component"], a["layer_tool_axis"], strict=True
+            a["layer_index"],
+            a["layer_z_mm"],
+            a["layer_height_mm"],
+            a["layer_component"],
+            a["layer_tool_axis"],
+            strict=True,
         )
     )
     return Toolpaths(layers, tuple(meta["warnings"]))

@@ -16,8 +16,7 @@ from pentaslice.fiveaxis.components import Component, ComponentTree
 from pentaslice.fiveaxis.segmentation import Segmentation
 from pentaslice.fiveaxis.types import CutPlane
 from pentaslice.geometry.types import Area, Mesh
-from pentaslice.layers import Layer, LayerCover, LayerStack
-from pentaslice.stages.slicing.components import ComponentSlices
+from pentaslice.layers import ComponentSlices, Layer, LayerCover, LayerStack
 
 
 def _plane_meta(plane: CutPlane | None) -> dict[str, Any] | None:
@@ -35,7 +34,9 @@ def _plane_meta(plane: CutPlane | None) -> dict[str, Any] | None:
 def _plane(meta: dict[str, Any] | None) -> CutPlane | None:
     if meta is None:
         return None
-    return CutPlane(np.array(meta["point"]), np.array(meta["normal"]), meta["kind"], meta["fitted_points"], meta["rms_mm"])
+    return CutPlane(
+        np.array(meta["point"]), np.array(meta["normal"]), meta["kind"], meta["fitted_points"], meta["rms_mm"]
+    )
 
 
 def encode_segmentation(seg: Segmentation) -> bytes:
@@ -133,7 +134,13 @@ def decode_slices(data: bytes) -> tuple[ComponentSlices, ...]:
         layer_cover = LayerCover(cover[:below], cover[below : below + within], cover[below + within :])
         out.append(
             ComponentSlices(
-                m["component"], np.array(m["direction"]), np.array(m["rotation"]), m["base_mm"], stack, layer_cover, m["on_bed"]
+                m["component"],
+                np.array(m["direction"]),
+                np.array(m["rotation"]),
+                m["base_mm"],
+                stack,
+                layer_cover,
+                m["on_bed"],
             )
         )
     return tuple(out)

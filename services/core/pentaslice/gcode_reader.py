@@ -1,27 +1,33 @@
 """Read G-code back into moves: ours, PrusaSlicer's and CuraEngine's.
 
-Understands G0/G1/G2/G3 (X Y Z E F, arcs by I J or R), G90/G91, M82/M83, G92, G28, ``;LAYER:n``
-(ours and Cura's), ``;LAYER_CHANGE`` (PrusaSlicer's), ``;TYPE:`` and ``;LAYER_COUNT:`` comments and
-``; key = value`` comment lines. The extrusion mode follows M82/M83 only, as shared/bench's
+Understands G0/G1/G2/G3 (X Y Z E F, the table axes A and C, arcs by I J or R), G90/G91, M82/M83,
+G92, G28, ``;LAYER:n`` (ours and Cura's), ``;LAYER_CHANGE`` (PrusaSlicer's), ``;TYPE:``,
+``;LAYER_COUNT:`` and ``;COMPONENT:`` comments, our ``; pentaslice:kinematics {json}`` header line
+and ``; key = value`` comment lines. The extrusion mode follows M82/M83 only, as shared/bench's
 gcode_stats.py reads it. Arcs are flattened into line pieces whose chords stay within a tolerance.
 Used by tests to check invariants of our output and by benchmarks to compare peers.
 """
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
 from pentaslice.geometry.types import FloatArray, IntArray
+from pentaslice.kinematics import TableAC
 from pentaslice_contracts.errors import InputError
 
 _MOVES = {"G0": 0, "G1": 1, "G2": 2, "G3": 3, "G00": 0, "G01": 1, "G02": 2, "G03": 3}
 _AXES = "XYZ"
+_ROTARY = "AC"
+_KINEMATICS = "pentaslice:kinematics "
+_COLUMNS = 17  # start xyz, end xyz, e, feed, layer, role, command, arc id, rotary start A C, end A C, component
 
 
 @dataclass(frozen=True)
@@ -31,7 +37,11 @@ class GcodeMoves:
     start, end: (n, 3) float64 mm; e: (n,) float64 mm of filament pushed by the move (negative when it
     retracts); feedrate_mm_s: (n,) float64; layer: (n,) int64 (-1 before the first layer); role: (n,)
     int64 index into ``roles`` (-1 before the first ``;TYPE:``); command: (n,) int64, the G number;
-    arc_id: (n,) int64, the arc a flattened piece came from (-1 for lines).
+    arc_id: (n,) int64, the arc a flattened piece came from (-1 for lines). A table machine's moves
+    also carry rotary_start, rotary_end: (n, 2) float64 degrees, the A and C positions before and
+    after the move (a table move is one whose XYZ stay put); component: (n,) int64, the latest
+    ``;COMPONENT:`` number (-1 before any). kinematics: the header's kinematics description
+    (``{"type": "xyz"}``...; empty when the file has none).
     """
 
     start: FloatArray
@@ -47,11 +57,25 @@ class GcodeMoves:
     metadata: Mapping[str, str] = field(default_factory=dict)
     commands: tuple[tuple[int, str], ...] = ()
     """Other commands with the layer they appear in: ``(1, "M106 S255")``."""
+    rotary_start: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
+    rotary_end: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
+    component: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    kinematics: Mapping[str, object] = field(default_factory=dict)
+    frame: str = "machine"
+    """``machine`` as read; ``part`` after ``in_part_coordinates``."""
+
+    @property
+    def table_moves(self) -> NDArray[np.bool_]:
+        """(n,) bool: moves that turn the table (A or C changes)."""
+        mask: NDArray[np.bool_] = np.any(self.rotary_end != self.rotary_start, axis=1)
+        return mask
 
     @property
     def extruding(self) -> NDArray[np.bool_]:
-        """(n,) bool: moves that push filament while moving in XY (what a print is made of)."""
-        moved = np.any(self.end[:, :2] != self.start[:, :2], axis=1)
+        """(n,) bool: moves that push filament while moving in machine XY (what a print is made of)."""
+        # In part coordinates a layer need not be horizontal: any motion counts there.
+        axes = 2 if self.frame == "machine" else 3
+        moved = np.any(self.end[:, :axes] != self.start[:, :axes], axis=1)
         mask: NDArray[np.bool_] = (self.e > 0.0) & moved
         return mask
 
@@ -143,6 +167,9 @@ class _Reader:
         self.commands: list[tuple[int, str]] = []
         self.rows: list[tuple[float, ...]] = []
         self.arcs = 0
+        self.rotary = [0.0, 0.0]
+        self.component = -1
+        self.kinematics: dict[str, object] = {}
 
     def comment(self, line: str) -> None:
         body = line[1:].strip()
@@ -156,12 +183,25 @@ class _Reader:
             self.role = self.roles.setdefault(body[5:].strip(), len(self.roles))
         elif body.startswith("LAYER_COUNT:"):
             self.layer_count = int(body[12:])
+        elif body.startswith("COMPONENT:"):
+            self.component = int(body[10:].split()[0])
+        elif body.startswith(_KINEMATICS):
+            self._kinematics(body[len(_KINEMATICS) :])
         elif " = " in body:
             key, _, value = body.partition(" = ")
             self.metadata[key.strip()] = value.strip()
 
+    def _kinematics(self, text: str) -> None:
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            return
+        if isinstance(value, dict):
+            self.kinematics = value
+
     def move(self, command: int, words: list[str]) -> None:
         target = list(self.pos)
+        rotary = list(self.rotary)
         e_value: float | None = None
         arc: dict[str, float] = {}
         for word in words:
@@ -173,6 +213,9 @@ class _Reader:
             if key in _AXES:
                 axis = _AXES.index(key)
                 target[axis] = value if self.absolute_xyz else target[axis] + value
+            elif key in _ROTARY:
+                axis = _ROTARY.index(key)
+                rotary[axis] = value if self.absolute_xyz else rotary[axis] + value
             elif key == "E":
                 e_value = value
             elif key == "F":
@@ -183,15 +226,17 @@ class _Reader:
         if e_value is not None:
             de = e_value if self.relative_e else e_value - self.e_pos
             self.e_pos = self.e_pos + e_value if self.relative_e else e_value
-        if target == self.pos and de == 0.0:
+        if target == self.pos and de == 0.0 and rotary == self.rotary:
             return
         start = (self.pos[0], self.pos[1], self.pos[2])
         end = (target[0], target[1], target[2])
         if command in (2, 3) and arc:
             self._arc(command, start, end, de, arc)
         else:
-            self.rows.append((*start, *end, de, self.feed, self.layer, self.role, command, -1))
+            tail = (*self.rotary, *rotary, self.component)
+            self.rows.append((*start, *end, de, self.feed, self.layer, self.role, command, -1, *tail))
         self.pos = target
+        self.rotary = rotary
 
     def _arc(
         self,
@@ -209,9 +254,10 @@ class _Reader:
         previous = start
         lengths = [math.dist(a, b) for a, b in zip([start, *points[:-1]], points, strict=True)]
         total = sum(lengths) or 1.0
+        tail = (*self.rotary, *self.rotary, self.component)
         for point, length in zip(points, lengths, strict=True):
             share = de * length / total
-            self.rows.append((*previous, *point, share, self.feed, self.layer, self.role, command, self.arcs))
+            self.rows.append((*previous, *point, share, self.feed, self.layer, self.role, command, self.arcs, *tail))
             previous = point
         self.arcs += 1
 
@@ -237,12 +283,15 @@ class _Reader:
             self.commands.append((self.layer, " ".join(words)))
 
     def _set_position(self, head: str, words: list[str]) -> None:
-        named = {w[0].upper(): float(w[1:]) if len(w) > 1 else 0.0 for w in words if w[0].upper() in "XYZE"}
+        named = {w[0].upper(): float(w[1:]) if len(w) > 1 else 0.0 for w in words if w[0].upper() in "XYZEAC"}
         if head == "G28" and not named:
-            named = dict.fromkeys(_AXES, 0.0)
+            named = dict.fromkeys(_AXES + _ROTARY, 0.0)
         for axis, letter in enumerate(_AXES):
             if letter in named:
                 self.pos[axis] = 0.0 if head == "G28" else named[letter]
+        for axis, letter in enumerate(_ROTARY):
+            if letter in named:
+                self.rotary[axis] = 0.0 if head == "G28" else named[letter]
         if "E" in named and head == "G92":
             self.e_pos = named["E"]
 
@@ -269,7 +318,7 @@ def read_gcode(text: str, arc_tolerance_mm: float = 0.001) -> GcodeMoves:
             reader.comment(line)
         else:
             reader.code(line)
-    table = np.asarray(reader.rows, dtype=np.float64).reshape(-1, 12)
+    table = np.asarray(reader.rows, dtype=np.float64).reshape(-1, _COLUMNS)
     layer = table[:, 8].astype(np.int64)
     if not reader.layer_marks:
         layer = _layers_from_heights(table)
@@ -287,6 +336,10 @@ def read_gcode(text: str, arc_tolerance_mm: float = 0.001) -> GcodeMoves:
         layer_count=reader.layer_count if reader.layer_count is not None else seen,
         metadata=dict(reader.metadata),
         commands=tuple(reader.commands),
+        rotary_start=table[:, 12:14],
+        rotary_end=table[:, 14:16],
+        component=table[:, 16].astype(np.int64),
+        kinematics=dict(reader.kinematics),
     )
 
 
@@ -308,3 +361,28 @@ def read_gcode_file(path: str | Path, arc_tolerance_mm: float = 0.001) -> GcodeM
     except OSError as exc:
         raise InputError(f"cannot read G-code file {path}: {exc.strerror}") from None
     return read_gcode(text, arc_tolerance_mm)
+
+
+def in_part_coordinates(moves: GcodeMoves) -> GcodeMoves:
+    """``moves`` with start and end in part coordinates, by the kinematics its header describes.
+
+    3-axis files (and files without our header) come back unchanged. On a table machine a move's
+    start is mapped with the angles before it and its end with the angles after it. Raises
+    ``InputError`` for a kinematics description this reader does not know.
+    """
+    kind = moves.kinematics.get("type", "xyz")
+    if kind == "xyz":
+        return moves
+    if kind != "xyzac-trt":
+        raise InputError(f"G-code for kinematics '{kind}' cannot be mapped to part coordinates; known: xyz, xyzac-trt")
+    try:
+        table = TableAC.from_description(moves.kinematics)
+    except ValueError as exc:
+        raise InputError(f"the G-code's kinematics header is malformed: {exc}") from None
+    start, end = moves.start.copy(), moves.end.copy()
+    for points, angles in ((start, moves.rotary_start), (end, moves.rotary_end)):
+        poses, which = np.unique(angles, axis=0, return_inverse=True)
+        for k, (a_deg, c_deg) in enumerate(poses):
+            rows = which.reshape(-1) == k
+            points[rows] = table.to_part(points[rows], float(a_deg), float(c_deg))
+    return replace(moves, start=start, end=end, frame="part")

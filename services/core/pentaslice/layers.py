@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from pentaslice.geometry.types import Area
+import numpy as np
+
+from pentaslice.geometry.types import Area, FloatArray
 
 
 @dataclass(frozen=True)
@@ -72,3 +74,28 @@ class LayerCover:
     below: tuple[Area, ...]
     layers: tuple[Area, ...]
     above: tuple[Area, ...]
+
+
+@dataclass(frozen=True)
+class ComponentSlices:
+    """One component's layers, in its frame.
+
+    rotation: (3, 3) float64, part -> frame (frame point = rotation @ p - (0, 0, base_mm));
+    direction: (3,) its build direction in part coordinates; base_mm: the base plane's height along
+    ``direction``; stack: its layers (indices numbered across all components, in print order);
+    cover: the whole part's sections at its planes; on_bed: it stands on the bed.
+    """
+
+    component: int
+    direction: FloatArray
+    rotation: FloatArray
+    base_mm: float
+    stack: LayerStack
+    cover: LayerCover
+    on_bed: bool
+
+    def to_part(self, points: FloatArray) -> FloatArray:
+        """Frame points ((n, 3) float64 mm) back in part coordinates."""
+        shifted = np.asarray(points, dtype=np.float64) + np.array([0.0, 0.0, self.base_mm])
+        out: FloatArray = shifted @ self.rotation
+        return out

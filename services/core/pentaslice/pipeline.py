@@ -17,6 +17,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from pentaslice import __version__, artifacts, artifacts_fiveaxis, report
+from pentaslice.fiveaxis.collision import check_collisions
 from pentaslice.fiveaxis.frames import moved_like
 from pentaslice.geometry.tolerance import DEFAULT_TOLERANCE, Tolerance
 from pentaslice.layers import LayerStack
@@ -137,7 +138,9 @@ def _segment(job: Job, values: Mapping[str, Any], progress: Progress | None) -> 
 def _slice_components(job: Job, values: Mapping[str, Any], progress: Progress | None) -> dict[str, Any]:
     s = job.settings
     tree = values["components"].tree
-    pieces = slice_components(tree, values["model"].mesh, s.slice, s.path.top_layers, s.path.bottom_layers, job.tol, progress)
+    pieces = slice_components(
+        tree, values["model"].mesh, s.slice, s.path.top_layers, s.path.bottom_layers, job.tol, progress
+    )
     return {"slices": pieces}
 
 
@@ -146,8 +149,6 @@ def _path_components(job: Job, values: Mapping[str, Any], progress: Progress | N
 
 
 def _gcode_fiveaxis(job: Job, values: Mapping[str, Any], progress: Progress | None) -> dict[str, Any]:
-    from pentaslice.fiveaxis.collision import check_collisions  # TODO(lead): top-level once collision.py lands
-
     s = job.settings
     found = check_collisions(values["toolpaths"], job.profile, s.fiveaxis.collision_clearance_mm)
     if found.count:
@@ -159,7 +160,9 @@ def _gcode_fiveaxis(job: Job, values: Mapping[str, Any], progress: Progress | No
             " (fiveaxis.tilt_limit_deg, fiveaxis.skeleton_turn_deg) or print this part planar with supports"
         )
     header = settings_header(s, job.profile)
-    program = write_gcode(values["toolpaths"], s.gcode, job.profile, header, progress, safe_lift_mm=s.fiveaxis.safe_lift_mm)
+    program = write_gcode(
+        values["toolpaths"], s.gcode, job.profile, header, progress, safe_lift_mm=s.fiveaxis.safe_lift_mm
+    )
     return {
         "gcode": program,
         "estimate": report.estimate_dict(program, 0.0),
@@ -285,7 +288,7 @@ def slice_model(
     tol: Tolerance = DEFAULT_TOLERANCE,
     mode: str = "planar",
 ) -> SliceResult:
-    """The whole pipeline of ``mode`` in this process, from model files to G-code and a report (``sources`` as above)."""
+    """The whole pipeline of ``mode`` in this process: model files to G-code and a report (``sources`` as above)."""
     values: dict[str, Any] = {"sources": sources}
     inputs = report_inputs(mode)
     seconds = _run_in_process(stages_for(mode), Job(settings, profile, tol), values, progress, keep=inputs)

@@ -91,7 +91,12 @@ def collisions_dict(found: Any) -> dict[str, Any]:
         "count": int(found.count),
         "checked_layers": int(found.checked_layers),
         "first": [
-            {"component": c.component, "layer": c.layer_index, "kind": c.kind, "point_mm": [round(float(v), 3) for v in c.point]}
+            {
+                "component": c.component,
+                "layer": c.layer_index,
+                "kind": c.kind,
+                "point_mm": [round(float(v), 3) for v in c.point],
+            }
             for c in found.collisions
         ],
     }
@@ -160,7 +165,13 @@ def fiveaxis_report(values: Mapping[str, Any], seconds: dict[str, float]) -> dic
         "orientation": values["orientation"],
         "stage_seconds": seconds,
         "parts": [
-            {"name": p.name, "triangles": p.triangles, "offset_mm": p.offset_mm, "size_mm": p.size_mm, "rotation_deg": p.rotation_deg}
+            {
+                "name": p.name,
+                "triangles": p.triangles,
+                "offset_mm": p.offset_mm,
+                "size_mm": p.size_mm,
+                "rotation_deg": p.rotation_deg,
+            }
             for p in model.parts
         ],
         "mesh_repairs": model.repairs.summary(),

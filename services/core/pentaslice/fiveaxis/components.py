@@ -161,8 +161,9 @@ def split_components(mesh: Mesh, planes: Sequence[CutPlane], bed_z: float = 0.0)
         pieces.append(_Piece(child, owner, plane, plane.normal.copy()))
         # children of the piece that was cut now stand on whichever side their own cut face is
         for k in parent.children:
-            assert pieces[k].plane is not None
-            if plane.side(pieces[k].plane.point[None])[0] > ON_PLANE_MM:
+            own = pieces[k].plane
+            assert own is not None  # a child always stands on a cut
+            if plane.side(own.point[None])[0] > ON_PLANE_MM:
                 pieces[k].parent = index
                 pieces[index].children.append(k)
             else:
@@ -184,6 +185,8 @@ def _in_print_order(pieces: list[_Piece]) -> tuple[Component, ...]:
         piece = pieces[old]
         parent = None if piece.parent is None else new_index[piece.parent]
         out.append(
-            Component(new_index[old], parent, piece.plane, piece.direction, from_manifold(piece.solid), piece.solid.volume())
+            Component(
+                new_index[old], parent, piece.plane, piece.direction, from_manifold(piece.solid), piece.solid.volume()
+            )
         )
     return tuple(out)

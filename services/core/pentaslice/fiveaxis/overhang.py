@@ -3,18 +3,24 @@
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import NDArray
 
 from pentaslice.fiveaxis.components import ON_PLANE_MM, Component, ComponentTree
 from pentaslice.fiveaxis.types import CutPlane
 from pentaslice.geometry.types import FloatArray
 
 
-def _on_plane(centres: FloatArray, normals: FloatArray, plane: CutPlane) -> FloatArray:
+def _on_plane(centres: FloatArray, normals: FloatArray, plane: CutPlane) -> NDArray[np.bool_]:
     """Faces lying in ``plane`` (a cut face: inside the finished part, not an overhang)."""
-    return (np.abs(plane.side(centres)) < 10 * ON_PLANE_MM) & (np.abs(normals @ plane.normal) > 1.0 - 1e-6)
+    found: NDArray[np.bool_] = (np.abs(plane.side(centres)) < 10 * ON_PLANE_MM) & (
+        np.abs(normals @ plane.normal) > 1.0 - 1e-6
+    )
+    return found
 
 
-def component_overhang_mm2(component: Component, cuts: list[CutPlane], overhang_deg: float, bed_z: float = 0.0) -> float:
+def component_overhang_mm2(
+    component: Component, cuts: list[CutPlane], overhang_deg: float, bed_z: float = 0.0
+) -> float:
     """Area (mm^2) of ``component``'s surface facing down more than ``overhang_deg`` from its build direction's walls.
 
     A face overhangs when its outward normal is within (90 - ``overhang_deg``) degrees of straight

@@ -10,12 +10,13 @@ level. The grid is padded so the surface always closes.
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from pentaslice.geometry.types import FloatArray, Mesh, PointCloud
-from pentaslice.stages.gcode.arcs import BoolArray
 from pentaslice_contracts.errors import MeshError
 
+BoolArray = NDArray[np.bool_]
 GRID_CELLS = 160
 """Grid cells along the cloud's longest side (finer costs cube-law time; 0.2 mm layers do not need finer)."""
 NEIGHBOURS = 8
@@ -79,7 +80,10 @@ def _coarse_inside(
     _, nearest = tree.query(grid)
     along = np.einsum("ij,ij->i", points[nearest] - grid, normals[nearest])
     coarse = along.reshape(coarse_shape) > 0.0
-    index = [np.minimum(np.rint(np.arange(n) / COARSE).astype(np.int64), c - 1) for n, c in zip(shape, coarse_shape)]
+    index = [
+        np.minimum(np.rint(np.arange(n) / COARSE).astype(np.int64), c - 1)
+        for n, c in zip(shape, coarse_shape, strict=True)
+    ]
     inside: BoolArray = coarse[np.ix_(*index)]
     return inside
 
@@ -109,7 +113,8 @@ def surface_from_cloud(cloud: PointCloud, spacing_mm: float, name: str = "cloud"
     """A watertight mesh ((n, 3) mm vertices, outward winding) through ``cloud``'s samples.
 
     ``cloud`` must carry outward normals (``prepare_cloud``); ``spacing_mm`` is its sample spacing.
-    The distance is computed only near the samples; off that band only its sign, on a coarser grid. Raises MeshError when the samples enclose no volume.
+    The distance is computed only near the samples; off that band only its sign, on a coarser grid.
+    Raises MeshError when the samples enclose no volume.
     """
     from skimage.measure import marching_cubes  # only point-cloud inputs need it
 
@@ -133,14 +138,17 @@ def surface_from_cloud(cloud: PointCloud, spacing_mm: float, name: str = "cloud"
     _off_band_sign(band, volume, _coarse_inside(tree, points, normals, low, step, shape), step)
     # the grid's border is outside: the surface must close inside the grid
     for axis in range(3):
-        border = [slice(None)] * 3
-        border[axis] = slice(0, 1)  # type: ignore[call-overload]
+        border: list[slice] = [slice(None)] * 3
+        border[axis] = slice(0, 1)
         volume[tuple(border)] = -step
-        border[axis] = slice(-1, None)  # type: ignore[call-overload]
+        border[axis] = slice(-1, None)
         volume[tuple(border)] = -step
     if volume.max() <= 0.0:
-        raise MeshError(f"{name}: the points enclose no volume (an open sheet?); five-axis printing needs a closed surface")
-    vertices, faces, _, _ = marching_cubes(volume, level=0.0, spacing=(step, step, step), gradient_direction="ascent")
+        raise MeshError(
+            f"{name}: the points enclose no volume (an open sheet?); five-axis printing needs a closed surface"
+        )
+    spacing = (step, step, step)
+    vertices, faces, _, _ = marching_cubes(volume, 0.0, spacing=spacing, gradient_direction="ascent")  # type: ignore[no-untyped-call]
     mesh = _largest_body(Mesh(vertices + low, faces.astype(np.int64)))
     tri = mesh.triangles
     signed = float(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum()) / 6.0

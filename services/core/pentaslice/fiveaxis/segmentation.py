@@ -23,4 +23,5 @@ class Segmentation:
     surface_points: int
     supervoxels: int
     concave_edge_points: int
+    residual_overhang_mm2: tuple[float, ...]
     warnings: tuple[str, ...]

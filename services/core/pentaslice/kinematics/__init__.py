@@ -1,7 +1,9 @@
 """Kinematics: tool pose in part coordinates -> machine axes, and the machine's limits.
 
-The G-code writer asks a kinematics object for the axes it writes; a five-axis table kinematics
-plugs in here with the same methods.
+A pose is the tuple of rotary axis positions (degrees) that points the tool along a tool axis:
+empty for a 3-axis machine, (A, C) for the ``xyzac-trt`` table. The G-code writer asks for the pose
+of each run of layers (``pose_for``), maps points with it (``place``) and checks the machine
+volume (``check_limits``).
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from typing import Protocol
 
 from pentaslice.geometry.types import FloatArray
 from pentaslice.kinematics.cartesian import Cartesian
+from pentaslice.kinematics.table_ac import TableAC
 from pentaslice_contracts.errors import SettingsError
 from pentaslice_contracts.profiles import PrinterProfile
 
@@ -23,16 +26,22 @@ class Kinematics(Protocol):
 
     def describe(self) -> dict[str, object]: ...
 
-    def to_machine(self, points: FloatArray, tool_axis: FloatArray) -> FloatArray: ...
+    def pose_for(self, tool_axis: FloatArray, previous: tuple[float, ...] = ()) -> tuple[float, ...]: ...
+
+    def place(self, points: FloatArray, pose: tuple[float, ...]) -> FloatArray: ...
 
     def check_limits(self, machine: FloatArray) -> None: ...
 
 
-def kinematics_for(profile: PrinterProfile) -> Kinematics:
-    """The kinematics named by the profile (only ``xyz`` so far)."""
+def kinematics_for(profile: PrinterProfile) -> Cartesian | TableAC:
+    """The kinematics named by the profile: ``xyz`` or ``xyzac-trt``."""
     if profile.kinematics == "xyz":
         return Cartesian(profile.bed_x_mm, profile.bed_y_mm, profile.height_mm)
-    raise SettingsError(f"printer profile '{profile.name}': unknown kinematics '{profile.kinematics}'; known: xyz")
+    if profile.kinematics == "xyzac-trt":
+        return TableAC.from_profile(profile)
+    raise SettingsError(
+        f"printer profile '{profile.name}': unknown kinematics '{profile.kinematics}'; known: xyz, xyzac-trt"
+    )
 
 
-__all__ = ["Cartesian", "Kinematics", "kinematics_for"]
+__all__ = ["Cartesian", "Kinematics", "TableAC", "kinematics_for"]

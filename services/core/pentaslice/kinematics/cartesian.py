@@ -39,6 +39,15 @@ class Cartesian:
             )
         return np.asarray(points, dtype=np.float64)
 
+    def pose_for(self, tool_axis: FloatArray, previous: tuple[float, ...] = ()) -> tuple[float, ...]:
+        """No rotary axes: the empty pose, after checking that ``tool_axis`` ((3,) unit vector) is +Z."""
+        self.to_machine(np.zeros((1, 3)), tool_axis)
+        return ()
+
+    def place(self, points: FloatArray, pose: tuple[float, ...]) -> FloatArray:
+        """Machine XYZ ((n, 3) float64 mm) of part ``points``: the same numbers."""
+        return np.asarray(points, dtype=np.float64)
+
     def check_limits(self, machine: FloatArray) -> None:
         """Raise ``MeshError`` naming the axis and the overrun when ``machine`` ((n, 3) mm) leaves the volume."""
         if len(machine) == 0:

@@ -16,9 +16,10 @@ import numpy as np
 
 from pentaslice.dialects import Dialect
 from pentaslice.geometry.types import FloatArray, IntArray
-from pentaslice.kinematics import Kinematics
+from pentaslice.kinematics import Cartesian
 from pentaslice.stages.gcode.estimate import Motion, MotionPlanner
 from pentaslice.stages.gcode.extrusion import slowed_speeds
+from pentaslice.stages.gcode.fiveaxis import TableMove
 from pentaslice.stages.gcode.layerpaths import LayerPaths, layer_paths
 from pentaslice.toolpaths import LayerPlan, Role, Travel
 from pentaslice_contracts.profiles import PrinterProfile
@@ -36,20 +37,27 @@ def _escape(line: str) -> str:
 
 
 class Emitter:
-    """Writes layers one after another; ``chunks`` is the text so far."""
+    """Writes layers one after another; ``chunks`` is the text so far.
+
+    Layers come in machine coordinates with the tool along +Z: ``volume`` is the machine's XYZ work
+    volume. On a table machine, ``layer`` also writes the table move due before the layer;
+    ``rotary_feed`` is the F word of table moves (degrees/min).
+    """
 
     def __init__(
         self,
         settings: GcodeSettings,
         profile: PrinterProfile,
         dialect: Dialect,
-        kinematics: Kinematics,
+        volume: Cartesian,
         layer_count: int,
+        rotary_feed: int = 0,
     ) -> None:
         self.settings = settings
         self.profile = profile
         self.dialect = dialect
-        self.kinematics = kinematics
+        self.volume = volume
+        self.rotary_f = rotary_feed
         self.arcs = settings.arc_fitting and dialect.supports_arcs
         self.chunks: list[str] = []
         # Motion rows not planned yet, by layer, and the planned time so far (total and per layer).
@@ -186,12 +194,11 @@ class Emitter:
         return slowed_speeds(lp.length_mm, lp.speed_mm_s, other, s)
 
     # -- layers --------------------------------------------------------------------------------
-    def layer(self, plan: LayerPlan, index: int) -> None:
-        """Write layer ``index`` (0-based position in the program) with its comments and state changes."""
+    def layer(self, plan: LayerPlan, index: int, table: TableMove | None = None) -> None:
+        """Write layer ``index`` (0-based position in the program) with its comments and state changes,
+        after the table move ``table`` when one is due."""
         lp = layer_paths(plan, index, self.settings, self.profile, self.arcs)
         self._check_reach(plan, lp)
-        feeds = np.round(self._speeds(plan, lp) * 60.0).astype(np.int64)
-        feed_list = feeds.tolist()
         self.parts, self.singles, self.single_at, self.seq = [], [], [], 0
         z_text = f"{plan.z_mm:.{self.settings.decimal_places}f}"
         self.parts.append(f";LAYER:{index}\n;Z:{z_text}\n;HEIGHT:{plan.height_mm:g}\n")
@@ -200,6 +207,10 @@ class Emitter:
             lines.append(self.dialect.reset_extruder())
             self.e_abs = 0.0
         self.parts.extend(_escape(line) + "\n" for line in lines)
+        if table is not None:
+            self._turn_table(table, plan)
+        feeds = np.round(self._speeds(plan, lp) * 60.0).astype(np.int64)
+        feed_list = feeds.tolist()
         self.role = None
         path_at = np.zeros(len(lp.roles), dtype=np.int64)
         e_start = np.zeros(len(lp.roles))
@@ -231,7 +242,37 @@ class Emitter:
         stops = [(*move.to[:2], move.to[2] + move.z_hop_mm) for move in plan.moves if isinstance(move, Travel)]
         points = np.concatenate([lp.points, np.asarray(stops, dtype=np.float64).reshape(-1, 3)])
         axes = np.concatenate([lp.tool_axis, np.tile([0.0, 0.0, 1.0], (len(stops), 1))])
-        self.kinematics.check_limits(self.kinematics.to_machine(points, axes))
+        self.volume.check_limits(self.volume.to_machine(points, axes))
+
+    def _turn_table(self, move: TableMove, plan: LayerPlan) -> None:
+        """Retract, lift to the safe height, turn the table, then go above the layer's first point and down.
+
+        Where the start template left the nozzle is unknown: the first lift is not timed. A first
+        component in the homed pose (A = C = 0) needs no lift: the table is flat, as on a 3-axis printer.
+        """
+        c = self.c
+        self.parts.append(f";COMPONENT:{move.component} A={move.a_deg:.3f} C={move.c_deg:.3f}\n")
+        if self.pos is None and move.a_deg == 0.0 and move.c_deg == 0.0:
+            self.parts.append(f"G0 A{move.a_deg:.3f} C{move.c_deg:.3f}{self._feed_word(self.rotary_f)}\n")
+            return
+        if self.pos is None:
+            self.parts.append(f"G0 Z{c % move.safe_z_mm}{self._feed_word(self.z_f)}\n")
+        else:
+            if not self.retracted and self.settings.retract_length_mm > 0.0:
+                self._filament_move(-self.settings.retract_length_mm)
+                self.retracted = True
+            self._z_move(move.safe_z_mm)
+        self.parts.append(f"G0 A{move.a_deg:.3f} C{move.c_deg:.3f}{self._feed_word(self.rotary_f)}\n")
+        self.print_time_s += move.time_s
+        self.layer_times_s[move.layer] += move.time_s
+        first = next((m.to if isinstance(m, Travel) else m.points[0] for m in plan.moves), None)
+        if first is None:
+            return
+        x, y, z = float(first[0]), float(first[1]), float(first[2])
+        if self.pos is None:
+            self.pos = (x, y, move.safe_z_mm)
+        self._xy_move(x, y)
+        self._z_move(z)
 
     def _values(self, lp: LayerPaths, e_start: FloatArray) -> FloatArray:
         """Every number of the layer's extrusion lines, in the order the templates ask for them."""

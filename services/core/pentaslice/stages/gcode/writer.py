@@ -8,10 +8,11 @@ from dataclasses import dataclass
 
 from pentaslice import __version__
 from pentaslice.dialects import Dialect, dialect_for
-from pentaslice.kinematics import Kinematics, kinematics_for
+from pentaslice.kinematics import Kinematics, TableAC, kinematics_for
 from pentaslice.stages.gcode.emitter import Emitter
 from pentaslice.stages.gcode.estimate import Estimate, format_duration, summarize
 from pentaslice.stages.gcode.extrusion import filament_area_mm2
+from pentaslice.stages.gcode.fiveaxis import ComponentPose, TableMove, table_program
 from pentaslice.stages.gcode.templates import check_template, render_template, template_names, template_values
 from pentaslice.toolpaths import Toolpaths
 from pentaslice_contracts.profiles import PrinterProfile
@@ -23,11 +24,18 @@ _BED_VARIABLES = {"first_layer_bed_temp_c", "bed_temp_c"}
 
 @dataclass(frozen=True)
 class GcodeProgram:
-    """The whole G-code file, its estimate and its number of lines."""
+    """The whole G-code file, its estimate and its number of lines.
+
+    poses: on a table machine, the table pose of every run of one component's layers, in program
+    order (empty for 3-axis output); safe_z_mm: the machine Z the nozzle lifts to before the table
+    turns (None for 3-axis output).
+    """
 
     text: str
     estimate: Estimate
     lines: int
+    poses: tuple[ComponentPose, ...] = ()
+    safe_z_mm: float | None = None
 
 
 def _header(
@@ -38,6 +46,7 @@ def _header(
     header: Mapping[str, object] | None,
     layer_count: int,
     arcs: bool,
+    safe_z_mm: float | None,
 ) -> list[str]:
     items = header if header is not None else {f"gcode.{k}": v for k, v in settings.model_dump().items()}
     lines = [
@@ -47,6 +56,7 @@ def _header(
         *([] if "printer" in items else [f"; printer = {profile.name}"]),
         *(f"; {key} = {str(value).replace(chr(10), ' ')}" for key, value in items.items()),
         *(dialect.arc_note() if arcs else []),
+        *([] if safe_z_mm is None else [f"; safe_z_mm = {safe_z_mm:.3f}"]),
         f";LAYER_COUNT:{layer_count}",
     ]
     return lines
@@ -81,13 +91,18 @@ def write_gcode(
     profile: PrinterProfile,
     header: Mapping[str, object] | None = None,
     progress: Callable[[float], None] | None = None,
+    *,
+    safe_lift_mm: float = 5.0,
 ) -> GcodeProgram:
     """G-code for ``toolpaths`` on the ``profile``'s machine and firmware, with a print-time estimate.
 
     ``header`` holds the settings to record (one ``; key = value`` line each; the G-code settings when
-    None). ``progress`` is called with the fraction done, 0..1. Raises ``SettingsError`` for a template
-    that uses an unknown variable (before any work) and ``MeshError`` for a toolpath outside the
-    machine's volume or one the machine cannot follow.
+    None). ``progress`` is called with the fraction done, 0..1. Toolpaths are in part coordinates; on
+    a table machine (kinematics ``xyzac-trt``) every run of one component's layers is printed in the
+    pose its tool axis needs, and before each run the nozzle lifts ``safe_lift_mm`` above everything
+    the table turns (3+2 printing). Raises ``SettingsError`` for a template that uses an unknown
+    variable (before any work) and ``MeshError`` for a toolpath outside the machine's volume, a tool
+    axis beyond the table's limits or one the machine cannot follow.
     """
     check_template(profile.start_gcode, "the printer profile's start_gcode")
     check_template(profile.end_gcode, "the printer profile's end_gcode")
@@ -97,19 +112,28 @@ def write_gcode(
     values = template_values(settings, profile, layer_count)
     start = _start(dialect, profile, settings, values)
     end = render_template(profile.end_gcode, values, "the printer profile's end_gcode")
-    emitter = Emitter(settings, profile, dialect, kinematics, layer_count)
-    for index, plan in enumerate(toolpaths.layers):
-        emitter.layer(plan, index)
+    plans, table_moves, rotary_feed = toolpaths.layers, dict[int, TableMove](), 0
+    poses: tuple[ComponentPose, ...] = ()
+    safe_z_mm: float | None = None
+    if isinstance(kinematics, TableAC):
+        table = table_program(toolpaths, kinematics, safe_lift_mm)
+        plans, table_moves, poses, safe_z_mm = table.layers, table.moves, table.poses, table.safe_z_mm
+        volume, rotary_feed = table.volume, round(kinematics.rotary_feed_deg_s * 60.0)
+    else:
+        volume = kinematics
+    emitter = Emitter(settings, profile, dialect, volume, layer_count, rotary_feed)
+    for index, plan in enumerate(plans):
+        emitter.layer(plan, index, table_moves.get(index))
         if progress is not None:
             progress(0.9 * (index + 1) / layer_count)
     print_time_s, layer_times_s = emitter.planned_times_s()
     estimate = summarize(
         print_time_s, layer_times_s, emitter.extruded_mm, filament_area_mm2(profile), settings.filament_density_g_cm3
     )
-    head = _header(dialect, kinematics, profile, settings, header, layer_count, emitter.arcs_written > 0)
+    head = _header(dialect, kinematics, profile, settings, header, layer_count, emitter.arcs_written > 0, safe_z_mm)
     before = [*head, *start, *dialect.preamble(settings.relative_e, layer_count)]
     after = [*end, *_footer(estimate)]
     text = "".join(["\n".join(before), "\n", *emitter.chunks, "\n".join(after), "\n"])
     if progress is not None:
         progress(1.0)
-    return GcodeProgram(text=text, estimate=estimate, lines=text.count("\n"))
+    return GcodeProgram(text=text, estimate=estimate, lines=text.count("\n"), poses=poses, safe_z_mm=safe_z_mm)

@@ -7,8 +7,7 @@ from collections.abc import Iterable
 import numpy as np
 
 from pentaslice.geometry.tolerance import DEFAULT_TOLERANCE, Tolerance
-from pentaslice.geometry.types import FloatArray
-from pentaslice.geometry.types import PointCloud
+from pentaslice.geometry.types import FloatArray, PointCloud
 from pentaslice.model import LoadedModel, LoadedParts, MeshRepairs, ModelPart, ModelSource
 from pentaslice.placement import place_parts
 from pentaslice.stages.load.clouds import ply_is_point_cloud, read_point_cloud

@@ -10,8 +10,8 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 
 from pentaslice.geometry.tolerance import DEFAULT_TOLERANCE, Tolerance
+from pentaslice.layers import ComponentSlices
 from pentaslice.stages.paths.plan import plan_paths
-from pentaslice.stages.slicing.components import ComponentSlices
 from pentaslice.toolpaths import Extrusion, LayerPlan, Move, Toolpaths, Travel
 from pentaslice_contracts.settings import PathSettings
 
@@ -41,8 +41,8 @@ def plan_component_paths(
     for piece in pieces:
         report = None
         if progress is not None:
-            start = done
-            report = (lambda s: lambda f: progress((s + f * len(piece.stack.layers)) / total))(start)
+            count = len(piece.stack.layers)
+            report = (lambda s, n: lambda f: progress((s + f * n) / total))(done, count)
         planned = plan_paths(piece.stack, settings, tol, report, cover=piece.cover, on_bed=piece.on_bed)
         layers.extend(_to_part(plan, piece) for plan in planned.layers)
         warnings.extend(f"component {piece.component}: {w}" for w in planned.warnings)

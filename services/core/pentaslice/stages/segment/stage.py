@@ -67,12 +67,12 @@ def segment_branches(
     the largest build-direction tilt the table reaches. Raises MeshError when the cloud is unusable
     (see ``prepare_cloud``) or the mesh is not closed.
     """
-    if cloud is not None and cloud.normals is not None:
-        points, normals, notes = cloud.points, cloud.normals, ()  # cleaned and oriented when it was loaded
-    else:
+    notes: tuple[str, ...] = ()
+    if cloud is None or cloud.normals is None:
         prepared = prepare_cloud(sample_surface(mesh, settings.sample_points, 0), settings, name)
-        points, normals, notes = prepared.cloud.points, prepared.cloud.normals, prepared.warnings
-        assert normals is not None
+        cloud, notes = prepared.cloud, prepared.warnings
+    points, normals = cloud.points, cloud.normals  # a loaded cloud was cleaned and oriented then
+    assert normals is not None
     joints = concave_joints(points, normals, settings)
     warnings = list(notes)
     planes: list[CutPlane] = []

@@ -123,7 +123,9 @@ def slice_layers(
     return LayerStack(tuple(layers), repairs, tuple(warnings))
 
 
-def sections_at(mesh: Mesh, z_mm: FloatArray, settings: SliceSettings, tol: Tolerance = DEFAULT_TOLERANCE) -> list[Area]:
+def sections_at(
+    mesh: Mesh, z_mm: FloatArray, settings: SliceSettings, tol: Tolerance = DEFAULT_TOLERANCE
+) -> list[Area]:
     """The sections of ``mesh`` at the planes z = ``z_mm`` ((k,) float64 mm, anywhere: empty off the mesh).
 
     Planes that graze a vertex are moved off it by the tolerance's plane offset, as in slicing.

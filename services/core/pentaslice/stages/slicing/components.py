@@ -8,7 +8,7 @@ another component will cover from real top and bottom surfaces.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 
@@ -16,36 +16,11 @@ from pentaslice.fiveaxis.components import ComponentTree
 from pentaslice.fiveaxis.frames import frame_rotation
 from pentaslice.geometry.tolerance import DEFAULT_TOLERANCE, Tolerance
 from pentaslice.geometry.types import FloatArray, Mesh
-from pentaslice.layers import LayerCover, LayerStack
+from pentaslice.layers import ComponentSlices, LayerCover, LayerStack
 from pentaslice.stages.slicing import sections_at, slice_layers
 from pentaslice_contracts import SliceSettings
 
 Progress = Callable[[float], None]
-
-
-@dataclass(frozen=True)
-class ComponentSlices:
-    """One component's layers, in its frame.
-
-    rotation: (3, 3) float64, part -> frame (frame point = rotation @ p - (0, 0, base_mm));
-    direction: (3,) its build direction in part coordinates; base_mm: the base plane's height along
-    ``direction``; stack: its layers (indices numbered across all components, in print order);
-    cover: the whole part's sections at its planes; on_bed: it stands on the bed.
-    """
-
-    component: int
-    direction: FloatArray
-    rotation: FloatArray
-    base_mm: float
-    stack: LayerStack
-    cover: LayerCover
-    on_bed: bool
-
-    def to_part(self, points: FloatArray) -> FloatArray:
-        """Frame points ((n, 3) float64 mm) back in part coordinates."""
-        shifted = np.asarray(points, dtype=np.float64) + np.array([0.0, 0.0, self.base_mm])
-        out: FloatArray = shifted @ self.rotation
-        return out
 
 
 def _in_frame(mesh: Mesh, rotation: FloatArray, base_mm: float) -> Mesh:
@@ -90,7 +65,9 @@ def slice_components(
         first_index += len(layers)
         cover = _cover(_in_frame(whole, rotation, base), stack, settings, top_layers, bottom_layers, tol)
         out.append(
-            ComponentSlices(component.index, component.build_direction, rotation, base, stack, cover, component.plane is None)
+            ComponentSlices(
+                component.index, component.build_direction, rotation, base, stack, cover, component.plane is None
+            )
         )
         if progress is not None:
             progress((n + 1) / len(tree.components))
