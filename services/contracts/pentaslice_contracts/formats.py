@@ -109,8 +109,15 @@ def _sniff_text(text: str, extension: str) -> str | None:
         return None
     if all(words[0] in _OBJ_KEYWORDS for words in content) and any(words[0] == b"v" for words in content):
         return "obj"
-    columns = [re.split(rb"[,;\s]+", line.strip()) for line in lines if line.strip() and not line.startswith(b"#")]
-    if all(len(words) >= 3 and all(_NUMBER.fullmatch(word) for word in words) for words in columns):
+    columns = [
+        re.split(rb"[,;\s]+", line.strip())
+        for line in lines
+        if line.strip() and not line.lstrip().startswith((b"#", b"//"))
+    ]
+    if len(columns) > 1 and len(columns[0]) >= 3 and not any(_NUMBER.fullmatch(word) for word in columns[0]):
+        columns = columns[1:]  # a CSV header naming the columns
+    columns = [words for words in columns if not (len(words) == 1 and words[0].isdigit())]  # PTS point counts
+    if columns and all(len(words) >= 3 and all(_NUMBER.fullmatch(word) for word in words) for words in columns):
         return "xyz"
     if extension == "obj" and any(words[0] == b"v" for words in content):
         return "obj"

@@ -167,6 +167,9 @@ def _gcode_fiveaxis(job: Job, values: Mapping[str, Any], progress: Progress | No
         "gcode": program,
         "estimate": report.estimate_dict(program, 0.0),
         "collisions": report.collisions_dict(found),
+        "poses": [
+            {"component": p.component, "a_deg": round(p.a_deg, 4), "c_deg": round(p.c_deg, 4)} for p in program.poses
+        ],
     }
 
 
@@ -193,13 +196,13 @@ FIVE_AXIS_STAGES: tuple[Stage, ...] = (
     Stage("segment", ("model",), ("components",), _segment),
     Stage("slice", ("model", "components"), ("slices",), _slice_components),
     Stage("path", ("slices",), ("toolpaths",), _path_components),
-    Stage("gcode", ("toolpaths",), ("gcode", "estimate", "collisions"), _gcode_fiveaxis),
+    Stage("gcode", ("toolpaths",), ("gcode", "estimate", "collisions", "poses"), _gcode_fiveaxis),
     Stage("baseline", ("model",), ("baseline",), _baseline),
 )
 MODES: dict[str, tuple[Stage, ...]] = {"planar": PLANAR_STAGES, "five-axis": FIVE_AXIS_STAGES}
 REPORT_INPUTS: dict[str, tuple[str, ...]] = {
     "planar": ("model", "orientation", "supports", "layers", "toolpaths", "estimate"),
-    "five-axis": ("model", "orientation", "components", "toolpaths", "estimate", "collisions", "baseline"),
+    "five-axis": ("model", "orientation", "components", "toolpaths", "estimate", "collisions", "poses", "baseline"),
 }
 """The stored artifacts each mode's job report is built from."""
 
@@ -313,6 +316,7 @@ _ENCODE: dict[str, Callable[[Any], bytes]] = {
     "components": artifacts_fiveaxis.encode_segmentation,
     "slices": artifacts_fiveaxis.encode_slices,
     "collisions": _encode_json,
+    "poses": _encode_json,
     "baseline": _encode_json,
 }
 _DECODE: dict[str, Callable[[bytes], Any]] = {
@@ -326,6 +330,7 @@ _DECODE: dict[str, Callable[[bytes], Any]] = {
     "components": artifacts_fiveaxis.decode_segmentation,
     "slices": artifacts_fiveaxis.decode_slices,
     "collisions": json.loads,
+    "poses": json.loads,
     "baseline": json.loads,
 }
 

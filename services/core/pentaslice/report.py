@@ -120,17 +120,16 @@ def _savings(ours: Mapping[str, Any], baseline: Mapping[str, Any] | None) -> dic
 
 def fiveaxis_report(values: Mapping[str, Any], seconds: dict[str, float]) -> dict[str, Any]:
     """The report of a five-axis job: the components, what still overhangs, collisions and the 3-axis baseline."""
-    from pentaslice.fiveaxis.frames import table_angles
-
     model: LoadedModel = values["model"]
     seg = values["components"]
     toolpaths: Toolpaths = values["toolpaths"]
     estimate = values["estimate"]
     layers_of = np.bincount([p.component for p in toolpaths.layers], minlength=len(seg.tree.components))
     overhang = seg.residual_overhang_mm2
+    poses = {p["component"]: p for p in values["poses"]}
     components = []
     for c in seg.tree.components:
-        a, cc = table_angles(c.build_direction)
+        pose = poses.get(c.index, {"a_deg": None, "c_deg": None})
         components.append(
             {
                 "index": c.index,
@@ -139,8 +138,8 @@ def fiveaxis_report(values: Mapping[str, Any], seconds: dict[str, float]) -> dic
                 "plane_point_mm": None if c.plane is None else [round(float(v), 3) for v in c.plane.point],
                 "plane_normal": None if c.plane is None else [round(float(v), 5) for v in c.plane.normal],
                 "build_direction": [round(float(v), 5) for v in c.build_direction],
-                "a_deg": round(float(np.degrees(a)), 3),
-                "c_deg": round(float(np.degrees(cc)), 3),
+                "a_deg": pose["a_deg"],
+                "c_deg": pose["c_deg"],
                 "volume_mm3": round(c.volume_mm3, 1),
                 "layers": int(layers_of[c.index]),
                 "residual_overhang_mm2": round(overhang[c.index], 1),

@@ -30,8 +30,22 @@ SKELETON_ROUNDS = 3
 """Cutting at skeleton turns, then looking again at the new components, this many times at most."""
 
 
-def _reachable(plane: CutPlane, tilt_limit_deg: float) -> bool:
-    return bool(plane.normal[2] >= np.cos(np.radians(tilt_limit_deg)) - 1e-9)
+REACH_SLACK_DEG = 5.0
+"""A plane this far past the tilt limit is fitting noise (a skeleton's direction wobbles): it is tilted
+back onto the limit rather than dropped."""
+
+
+def _reachable(plane: CutPlane, tilt_limit_deg: float) -> CutPlane | None:
+    """``plane`` if the table can turn its normal upright, tilted onto the limit if it is just past it, else None."""
+    tilt = float(np.degrees(np.arccos(np.clip(plane.normal[2], -1.0, 1.0))))
+    if tilt <= tilt_limit_deg:
+        return plane
+    if tilt > tilt_limit_deg + REACH_SLACK_DEG:
+        return None
+    side = plane.normal[:2] / max(float(np.hypot(*plane.normal[:2])), 1e-12)
+    limit = np.radians(tilt_limit_deg)
+    normal = np.array([side[0] * np.sin(limit), side[1] * np.sin(limit), np.cos(limit)])
+    return CutPlane(plane.point, normal, plane.kind, plane.fitted_points, plane.rms_mm)
 
 
 def _component_start(component: Component) -> FloatArray:
@@ -77,16 +91,18 @@ def segment_branches(
     warnings = list(notes)
     planes: list[CutPlane] = []
     for plane in joints.planes:
-        if _reachable(plane, max_tilt_deg):
-            planes.append(plane)
+        reached = _reachable(plane, max_tilt_deg)
+        if reached is not None:
+            planes.append(reached)
         else:
             warnings.append(_unreachable(plane, max_tilt_deg))
     tree = split_components(mesh, planes)
     for round_ in range(SKELETON_ROUNDS):
         found = [p for c in tree.components for p in _skeleton_planes(c, settings, round_)]
         new = [p for p in found if not any(_same_plane(p, q) for q in planes)]
-        usable = [p for p in new if _reachable(p, max_tilt_deg)]
-        warnings.extend(_unreachable(p, max_tilt_deg) for p in new if not _reachable(p, max_tilt_deg))
+        reached = [_reachable(p, max_tilt_deg) for p in new]
+        usable = [p for p in reached if p is not None]
+        warnings.extend(_unreachable(p, max_tilt_deg) for p, r in zip(new, reached, strict=True) if r is None)
         if not usable:
             break
         planes.extend(usable)
