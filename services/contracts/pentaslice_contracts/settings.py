@@ -310,10 +310,16 @@ class FiveAxisSettings(_Group):
         description="Points whose mean neighbour distance exceeds the cloud's mean by this many deviations are dropped.",
     )
     voxel_resolution_mm: float | None = Field(
-        None, gt=0.0, le=50.0, description="Octree leaf size; None scales it with the part (1/100 of its diagonal)."
+        None,
+        gt=0.0,
+        le=50.0,
+        description="Octree leaf size; None scales it with the part (1/100 of its diagonal).",
     )
     seed_resolution_mm: float | None = Field(
-        None, gt=0.0, le=200.0, description="Supervoxel seed spacing; None scales it with the part (1/25 of its diagonal)."
+        None,
+        gt=0.0,
+        le=200.0,
+        description="Supervoxel seed spacing; None scales it with the part (1/25 of its diagonal).",
     )
     colour_weight: float = Field(0.0, ge=0.0, le=10.0, description="Supervoxel distance: weight of colour (w_c).")
     spatial_weight: float = Field(1.0, ge=0.0, le=10.0, description="Supervoxel distance: weight of position (w_s).")

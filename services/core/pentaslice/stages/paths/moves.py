@@ -53,12 +53,23 @@ def crosses_outline(starts: FloatArray, ends: FloatArray, edges: FloatArray) -> 
         out = np.zeros(len(starts), dtype=bool)
         out[pairs[0]] = True
         return out
-    a, b = edges[None, :, 0], edges[None, :, 1]
-    p, q = starts[:, None], ends[:, None]
+    # Travels are short: boxes that overlap leave few pairs, and only those get the exact test.
+    low, high = np.minimum(starts, ends), np.maximum(starts, ends)
+    edge_low, edge_high = edges.min(axis=1), edges.max(axis=1)
+    travel, edge = np.nonzero(
+        (low[:, None, 0] <= edge_high[None, :, 0])
+        & (high[:, None, 0] >= edge_low[None, :, 0])
+        & (low[:, None, 1] <= edge_high[None, :, 1])
+        & (high[:, None, 1] >= edge_low[None, :, 1])
+    )
+    a, b = edges[edge, 0], edges[edge, 1]
+    p, q = starts[travel], ends[travel]
     side_p, side_q = _cross(b - a, p - a), _cross(b - a, q - a)
     side_a, side_b = _cross(q - p, a - p), _cross(q - p, b - p)
     hit = (side_p * side_q < 0) & (side_a * side_b <= 0)
-    return np.asarray(hit.any(axis=1), dtype=bool)
+    out = np.zeros(len(starts), dtype=bool)
+    out[travel[hit]] = True
+    return out
 
 
 def _needs_retract(starts: FloatArray, ends: FloatArray, edges: FloatArray, settings: PathSettings) -> np.ndarray:
@@ -79,24 +90,26 @@ def layer_moves(
     is not where the nozzle is. ``position`` is where the previous layer ended ((2,) or None)."""
     if not ordered:
         return (), position
-    heads = np.array([pts[0] for _, pts in ordered])
-    tails = np.array([pts[-1] for _, pts in ordered])
+    # every point of the layer in one array, each extrusion a view of its rows
+    sizes = np.array([len(pts) for _, pts in ordered])
+    ends = np.cumsum(sizes)
+    starts = ends - sizes
+    flat = np.empty((int(ends[-1]), 3))
+    flat[:, :2] = np.concatenate([pts for _, pts in ordered])
+    flat[:, 2] = frame.z_mm
+    flat.flags.writeable = False
+    heads, tails = flat[starts, :2], flat[ends - 1, :2]
     before = np.concatenate([heads[:1] if position is None else position[None], tails[:-1]])
     needed = np.linalg.norm(heads - before, axis=1) > SAME_POINT_MM
     needed[0] = True
     travel_before = np.flatnonzero(needed)
     retract = _needs_retract(before[travel_before], heads[travel_before], frame.outline_edges, settings)
     retract_at = dict(zip(travel_before.tolist(), retract.tolist(), strict=True))
-    z = frame.z_mm
     moves: list[Move] = []
-    for n, (piece, pts) in enumerate(ordered):
+    spans = zip(starts.tolist(), ends.tolist(), strict=True)
+    for n, ((piece, _), (start, end)) in enumerate(zip(ordered, spans, strict=True)):
         if n in retract_at:
             r = bool(retract_at[n])
-            to = np.array([pts[0, 0], pts[0, 1], z])
-            to.flags.writeable = False
-            moves.append(Travel(to, r, settings.z_hop_mm if r else 0.0))
-        pts3 = np.empty((len(pts), 3))
-        pts3[:, :2] = pts
-        pts3[:, 2] = z
-        moves.append(Extrusion(piece.role, pts3, piece.width_mm, frame.height_mm))
+            moves.append(Travel(flat[start], r, settings.z_hop_mm if r else 0.0))
+        moves.append(Extrusion(piece.role, flat[start:end], piece.width_mm, frame.height_mm))
     return tuple(moves), tails[-1]

@@ -14,6 +14,7 @@ ALIGNED_DIRECTION = np.array([-1.0, 1.0]) / np.sqrt(2.0)
 place from layer to layer."""
 SHARP_CONCAVE_DEG = 40.0
 """A corner turning away from the material by at least this much hides an aligned seam."""
+_SHARP_CONCAVE_RAD = np.radians(SHARP_CONCAVE_DEG)
 
 
 @dataclass(frozen=True)
@@ -33,11 +34,12 @@ def _sharp_concave(ring: FloatArray) -> np.ndarray:
     Rings keep the material on their left (outers counter-clockwise, holes clockwise), so a right
     turn is a concave corner.
     """
-    steps = np.diff(np.concatenate([ring[-1:], ring, ring[:1]]), axis=0)
-    d_in, d_out = steps[:-1], steps[1:]
-    cross = d_in[:, 0] * d_out[:, 1] - d_in[:, 1] * d_out[:, 0]
-    dot = (d_in * d_out).sum(axis=1)
-    out: np.ndarray = np.arctan2(-cross, dot) >= np.radians(SHARP_CONCAVE_DEG)
+    around = np.concatenate([ring[-1:], ring, ring[:1]])
+    steps = around[1:] - around[:-1]
+    x_in, y_in, x_out, y_out = steps[:-1, 0], steps[:-1, 1], steps[1:, 0], steps[1:, 1]
+    cross = x_in * y_out - y_in * x_out
+    dot = x_in * x_out + y_in * y_out
+    out: np.ndarray = np.arctan2(-cross, dot) >= _SHARP_CONCAVE_RAD
     return out
 
 

@@ -35,6 +35,7 @@ from pentaslice.stages.paths.moves import SAME_POINT_MM
 from pentaslice.stages.paths.ordering import Piece, order_pieces
 from pentaslice.stages.paths.sections import area_section, inset, rings
 from pentaslice.stages.paths.spacing import line_spacing_mm
+from pentaslice.stages.paths.support_outline import HatchedRegion, traced_edges
 from pentaslice.toolpaths import Role
 from pentaslice_contracts.settings import PathSettings, SupportSettings
 
@@ -62,31 +63,12 @@ class SupportLayer:
 NO_SUPPORT = SupportLayer()
 
 
-@dataclass(frozen=True)
-class _Hatched:
-    """Lines linked into zigzags in a region, and what an outline sample needs to know of them.
-
-    chains: (n, 2) float64 mm polylines; loops: the region's rings. ends_ring (c,) int64 / ends_arc
-    (c,) float64: the ring and position along it of every printed line's end. links (k, 3) float64:
-    ring, from, to (mm along the ring) of every zigzag connector, the short way round. families:
-    per line family (angle, spacing, phase) and its printed segments as (s, 3) float64 rows of
-    scanline number, start and end along the lines.
-    """
-
-    chains: list[FloatArray]
-    loops: list[FloatArray]
-    ends_ring: IntArray
-    ends_arc: FloatArray
-    links: FloatArray
-    families: list[tuple[LineFamily, FloatArray]]
-
-
-def _hatched(region: mf.CrossSection, families: list[LineFamily], min_mm: float) -> _Hatched:
+def _hatched(region: mf.CrossSection, families: list[LineFamily], min_mm: float) -> HatchedRegion:
     """Every family clipped to ``region`` (where line centres may go) in one hatch pass each, linked
     into zigzags along the region's boundary."""
     region_rings = rings(region)
     if not region_rings:
-        return _Hatched([], [], np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros((0, 3)), [])
+        return HatchedRegion([], [], np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros((0, 3)), [])
     bnd = boundary(region_rings)
     out: list[FloatArray] = []
     ends_ring: list[IntArray] = []
@@ -110,7 +92,8 @@ def _hatched(region: mf.CrossSection, families: list[LineFamily], min_mm: float)
         u = h.xy @ along
         kept = np.flatnonzero(h.keep)
         lines.append((fam, np.column_stack([h.line[2 * kept], u[2 * kept], u[2 * kept + 1]]).astype(np.float64)))
-    return _Hatched(out, region_rings, np.concatenate(ends_ring), np.concatenate(ends_arc), np.vstack(links), lines)
+    ends = (np.concatenate(ends_ring), np.concatenate(ends_arc))
+    return HatchedRegion(out, region_rings, *ends, np.vstack(links), lines)
 
 
 def _chains(region: mf.CrossSection, families: list[LineFamily], min_mm: float) -> list[FloatArray]:
@@ -209,139 +192,6 @@ def _join(loops: list[FloatArray], chains: list[FloatArray], width: float) -> li
     return looped + alone
 
 
-_EDGE_SAMPLE_MM = 0.5
-"""Spacing of the points along a region's outline that are tested for a line near them."""
-
-
-def _edges(hatched: _Hatched, reach: float, width: float, min_mm: float) -> list[Piece]:
-    """The stretches of the region's outline farther than ``reach`` from every line, traced.
-
-    Lines end on edges that cross them, so those edges are held already; an edge running along the
-    lines can lie almost a spacing from the last one, and the part's edge above it would hang. Only
-    those stretches are printed (a whole loop on every layer would cost as much again as the lines).
-    They repeat layer after layer wherever the region does, so they stack.
-    """
-    loops = hatched.loops
-    if not loops:
-        return []
-    dense = [_densified(loop, _EDGE_SAMPLE_MM) for loop in loops]
-    points = np.concatenate([d for d, _ in dense])
-    far = ~_near_by_arc(hatched, dense, reach)
-    candidates = np.flatnonzero(far)
-    if len(candidates):
-        far[candidates[_near_a_line(hatched, points[candidates], reach)]] = False
-    pieces: list[Piece] = []
-    start = 0
-    for loop, _ in dense:
-        flags = far[start : start + len(loop)]
-        start += len(loop)
-        for run in _cyclic_runs(flags):
-            path = loop[np.arange(run[0] - 1, run[1] + 1) % len(loop)]  # one point more at each end
-            if len(path) >= 2 and float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()) >= min_mm:
-                closed = run[1] - run[0] >= len(loop)
-                pieces.append(Piece(Role.SUPPORT, _straightened(loop if closed else path, closed), closed, width))
-    return pieces
-
-
-def _straightened(path: FloatArray, closed: bool) -> FloatArray:
-    """``path`` without the points the sampling put along straight edges (they would each be a move)."""
-    if len(path) < 3:
-        return path
-    ring = np.vstack([path[-1:], path, path[:1]]) if closed else path
-    before, after = ring[1:-1] - ring[:-2], ring[2:] - ring[1:-1]
-    turn = np.abs(before[:, 0] * after[:, 1] - before[:, 1] * after[:, 0])
-    bend = turn > 1e-6 * (np.linalg.norm(before, axis=1) * np.linalg.norm(after, axis=1) + 1e-12)
-    keep = bend if closed else np.concatenate([[True], bend, [True]])
-    out: FloatArray = path[keep] if keep.sum() >= (3 if closed else 2) else path
-    return out
-
-
-def _near_by_arc(hatched: _Hatched, dense: list[tuple[FloatArray, FloatArray]], reach: float) -> np.ndarray:
-    """(p,) bool: outline samples within ``reach`` along their ring of a line's end, or on a zigzag
-    connector (which runs along the ring); most of an outline is settled here, without geometry."""
-    near = np.zeros(sum(len(d) for d, _ in dense), dtype=bool)
-    start = 0
-    for n, (loop, sample_arc) in enumerate(dense):
-        length = float(sample_arc[-1] + np.linalg.norm(loop[0] - loop[-1]))
-        here = np.zeros(len(loop), dtype=bool)
-        ends = np.sort(hatched.ends_arc[hatched.ends_ring == n])
-        if len(ends):
-            wrapped = np.concatenate([ends - length, ends, ends + length])  # the ring is closed
-            at = np.searchsorted(wrapped, sample_arc)
-            after = np.abs(wrapped[np.minimum(at, len(wrapped) - 1)] - sample_arc)
-            before = np.abs(sample_arc - wrapped[np.maximum(at - 1, 0)])
-            here |= np.minimum(after, before) <= reach
-        for _, low, high in hatched.links[hatched.links[:, 0] == n]:
-            here |= (
-                (sample_arc >= low) & (sample_arc <= high)
-                if low <= high
-                else (sample_arc >= low) | (sample_arc <= high)
-            )
-        near[start : start + len(loop)] = here
-        start += len(loop)
-    return near
-
-
-def _near_a_line(hatched: _Hatched, points: FloatArray, reach: float) -> np.ndarray:
-    """(p,) bool: points ((p, 2) float64 mm) within ``reach`` of a printed line of any family.
-
-    Lines of a family are straight and lie on scanlines ``phase + k * spacing`` apart, so only the
-    two scanlines either side of a point can be near it; on each, the segment starting last before
-    the point (plus the reach) is the only candidate, found by one sorted search.
-    """
-    near = np.zeros(len(points), dtype=bool)
-    for fam, segments in hatched.families:
-        if not len(segments):
-            continue
-        theta = np.radians(fam.angle_deg)
-        u = points @ np.array([np.cos(theta), np.sin(theta)])
-        v = points @ np.array([-np.sin(theta), np.cos(theta)])
-        # One sorted key per segment, scanline first: every |u| stays under half the span.
-        span = 2.0 * (float(np.abs(segments[:, 1:]).max() + np.abs(u).max()) + reach) + 10.0
-        keys = segments[:, 0] * span + segments[:, 1]
-        order = np.argsort(keys)
-        keys, line, ends = keys[order], segments[order, 0], segments[order, 2]
-        below = np.floor((v - fam.phase_mm) / fam.spacing_mm)
-        for k in (below, below + 1.0):
-            dv = np.abs(v - (fam.phase_mm + k * fam.spacing_mm))
-            du = np.sqrt(np.clip(reach * reach - dv * dv, 0.0, None))
-            at = np.searchsorted(keys, k * span + u + du, side="right") - 1
-            found = np.maximum(at, 0)
-            near |= (dv <= reach) & (at >= 0) & (line[found] == k) & (ends[found] >= u - du)
-    return near
-
-
-def _densified(loop: FloatArray, step_mm: float) -> tuple[FloatArray, FloatArray]:
-    """The closed ring ``loop`` ((n, 2), first point not repeated) with points at most ``step_mm``
-    apart, and each point's distance along the ring from its first point."""
-    nxt = np.roll(loop, -1, axis=0)
-    length = np.linalg.norm(nxt - loop, axis=1)
-    counts = np.maximum(1, np.ceil(length / step_mm)).astype(np.int64)
-    edge = np.repeat(np.arange(len(loop)), counts)
-    t = (np.arange(len(edge)) - np.repeat(np.cumsum(counts) - counts, counts)) / np.repeat(counts, counts)
-    points = np.asarray(loop[edge] + t[:, None] * (nxt[edge] - loop[edge]), dtype=np.float64)
-    arc = (np.cumsum(length) - length)[edge] + t * length[edge]
-    return points, np.asarray(arc, dtype=np.float64)
-
-
-def _cyclic_runs(flags: np.ndarray) -> list[tuple[int, int]]:
-    """(first, last + 1) of every run of True in a cyclic sequence; a run may wrap past the end
-    (first < 0 then), and an all-True sequence is one run of its full length."""
-    n = len(flags)
-    if not flags.any():
-        return []
-    if flags.all():
-        return [(0, n)]
-    shift = int(np.argmin(flags))  # start the scan on a False so no run wraps
-    rolled = np.roll(flags, -shift).astype(np.int8)
-    change = np.diff(np.r_[0, rolled, 0])
-    starts, ends = np.flatnonzero(change == 1), np.flatnonzero(change == -1)
-    return [
-        (int(a) + shift - n if a + shift >= n else int(a) + shift, int(b) + shift)
-        for a, b in zip(starts, ends, strict=True)
-    ]
-
-
 def _walled(
     body: mf.CrossSection, families: list[LineFamily], width: float, overlap_ratio: float, min_mm: float
 ) -> list[Piece]:
@@ -372,7 +222,7 @@ def _body(
         hatched = _hatched(inset(body, -0.5 * width), families, min_mm)
         pieces = [Piece(Role.SUPPORT, path, False, width) for path in hatched.chains]
         if sup.outline:
-            pieces += _edges(hatched, 0.5 * spacing, width, min_mm)
+            pieces += traced_edges(hatched, 0.5 * spacing, width, min_mm)
         return pieces
     if sup.style == "columns":
         cross = LineFamily(angle + 90.0 * (layer.index % 2), solid)

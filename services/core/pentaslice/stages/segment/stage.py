@@ -100,9 +100,9 @@ def segment_branches(
     for round_ in range(SKELETON_ROUNDS):
         found = [p for c in tree.components for p in _skeleton_planes(c, settings, round_)]
         new = [p for p in found if not any(_same_plane(p, q) for q in planes)]
-        reached = [_reachable(p, max_tilt_deg) for p in new]
-        usable = [p for p in reached if p is not None]
-        warnings.extend(_unreachable(p, max_tilt_deg) for p, r in zip(new, reached, strict=True) if r is None)
+        turned = [_reachable(p, max_tilt_deg) for p in new]
+        usable = [p for p in turned if p is not None]
+        warnings.extend(_unreachable(p, max_tilt_deg) for p, r in zip(new, turned, strict=True) if r is None)
         if not usable:
             break
         planes.extend(usable)
