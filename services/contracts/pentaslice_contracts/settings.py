@@ -307,7 +307,7 @@ class FiveAxisSettings(_Group):
         2.5,
         ge=0.5,
         le=20.0,
-        description="Points whose mean neighbour distance exceeds the cloud's mean by this many deviations are dropped.",
+        description="Points whose mean neighbour distance exceeds the mean by this many deviations are dropped.",
     )
     voxel_resolution_mm: float | None = Field(
         None,

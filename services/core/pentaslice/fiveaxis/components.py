@@ -107,7 +107,39 @@ def _touches_bed(solid: mf.Manifold, bed_z: float) -> bool:
     return bool(solid.bounding_box()[2] <= bed_z + ON_PLANE_MM)
 
 
-def _cut(piece: _Piece, plane: CutPlane, bed_z: float) -> tuple[mf.Manifold, mf.Manifold] | None:
+def _siblings(plane: CutPlane, planes: Sequence[CutPlane]) -> list[CutPlane]:
+    """The ``planes`` that cut off a branch beside ``plane``'s rather than inside or under it."""
+    return [
+        q
+        for q in planes
+        if q is not plane
+        and float(plane.side(q.point[None])[0]) < -ON_PLANE_MM
+        and float(q.side(plane.point[None])[0]) < -ON_PLANE_MM
+    ]
+
+
+def _below_later_siblings(child: mf.Manifold, siblings: list[CutPlane]) -> tuple[mf.Manifold, list[mf.Manifold]]:
+    """``child`` without what lies on a later sibling's side of that sibling's plane (and that part).
+
+    Two branches forking from one joint have planes that cross above the crotch. What lies on the
+    positive side of both goes to the branch printed later: it then stands on its own plane all
+    along, and the earlier branch lies wholly under that plane, out of the later one's nozzle. Left
+    to the earlier branch, that wedge would lean over the later one and meet its nozzle.
+    """
+    given_back: list[mf.Manifold] = []
+    for q in siblings:
+        extra, kept = child.split_by_plane(tuple(q.normal), float(q.normal @ q.point))
+        if kept.is_empty():
+            continue
+        child = kept
+        if not extra.is_empty():
+            given_back.append(extra)
+    return child, given_back
+
+
+def _cut(
+    piece: _Piece, plane: CutPlane, bed_z: float, siblings: list[CutPlane]
+) -> tuple[mf.Manifold, mf.Manifold] | None:
     """(child, rest) of cutting ``piece`` at ``plane``, or None when the plane does not cut off a branch there."""
     positive, negative = piece.solid.split_by_plane(tuple(plane.normal), float(plane.normal @ plane.point))
     if positive.is_empty() or negative.is_empty():
@@ -117,8 +149,10 @@ def _cut(piece: _Piece, plane: CutPlane, bed_z: float) -> tuple[mf.Manifold, mf.
     best = int(np.argmin(reach))
     if reach[best] > FACE_REACH_MM or _touches_bed(parts[best], bed_z):
         return None
-    rest = mf.Manifold.batch_boolean([negative, *(p for k, p in enumerate(parts) if k != best)], mf.OpType.Add)
-    return parts[best], rest
+    child, given_back = _below_later_siblings(parts[best], siblings)
+    others = [p for k, p in enumerate(parts) if k != best]
+    rest = mf.Manifold.batch_boolean([negative, *others, *given_back], mf.OpType.Add)
+    return child, rest
 
 
 def _owner(pieces: list[_Piece], plane: CutPlane) -> int | None:
@@ -147,9 +181,10 @@ def split_components(mesh: Mesh, planes: Sequence[CutPlane], bed_z: float = 0.0)
     total = whole.volume()
     pieces = [_Piece(whole, None, None, Z_UP.copy())]
     warnings: list[str] = []
-    for plane in planes:
+    for n, plane in enumerate(planes):
         owner = _owner(pieces, plane)
-        cut = None if owner is None else _cut(pieces[owner], plane, bed_z)
+        later = _siblings(plane, planes[n + 1 :])
+        cut = None if owner is None else _cut(pieces[owner], plane, bed_z, later)
         if owner is None or cut is None or cut[0].volume() < MIN_CHILD_RATIO * total:
             where = ", ".join(f"{c:.1f}" for c in plane.point)
             warnings.append(f"the {plane.kind} cut at ({where}) mm cuts off no branch of its own, so it was not used")
