@@ -98,9 +98,9 @@ def y_part_volume(
 
 def spiral_centreline(
     helix_radius_mm: float = 15.0,
-    pitch_mm: float = 30.0,
+    pitch_mm: float = 40.0,
     turns: float = 1.25,
-    foot_mm: float = 3.0,
+    foot_mm: float = 25.0,
     bend_radius_mm: float = 8.0,
 ) -> FloatArray:
     """(n, 3) float64 mm: the spiral rod's centre line from the bed up. A vertical foot ``foot_mm`` long,
@@ -170,13 +170,14 @@ def tube_mesh(centreline: FloatArray, radius_mm: float, ring_points: int = 24) -
 def spiral_rod(
     rod_radius_mm: float = 3.0,
     helix_radius_mm: float = 15.0,
-    pitch_mm: float = 30.0,
+    pitch_mm: float = 40.0,
     turns: float = 1.25,
-    foot_mm: float = 3.0,
+    foot_mm: float = 25.0,
     ring_points: int = 24,
 ) -> Mesh:
     """A rod of ``rod_radius_mm`` along ``spiral_centreline``: it stands on its flat foot end on the bed and
-    climbs ``turns`` turns of a helix, the helix leaning about 72 degrees from vertical by default.
+    climbs ``turns`` turns of a helix, the helix leaning about 67 degrees from vertical by default, starting 25 mm
+    above the bed: a table that tilts that far must keep its rim clear of the nozzle.
 
     Volume: section area x centre-line length (the tube bends far gentler than its radius), i.e.
     ``spiral_rod_volume``; the 24-gon section is 1.1 % under the circle.
@@ -187,8 +188,8 @@ def spiral_rod(
 
 
 def spiral_rod_volume(
-    rod_radius_mm: float = 3.0, helix_radius_mm: float = 15.0, pitch_mm: float = 30.0, turns: float = 1.25,
-    foot_mm: float = 3.0, bend_radius_mm: float = 8.0,
+    rod_radius_mm: float = 3.0, helix_radius_mm: float = 15.0, pitch_mm: float = 40.0, turns: float = 1.25,
+    foot_mm: float = 25.0, bend_radius_mm: float = 8.0,
 ) -> float:  # fmt: skip
     """Analytic volume (mm^3) of ``spiral_rod`` with a round section: pi r^2 times the centre line's length
     (foot + bend arc + helix)."""

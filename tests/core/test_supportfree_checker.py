@@ -334,11 +334,11 @@ def test_part_shapes() -> None:
     normals = as_trimesh(rod).face_normals
     on_bed = np.all(np.abs(rod.triangles[:, :, 2]) < 1e-9, axis=1)
     assert on_bed.sum() == 24 and np.allclose(normals[on_bed], [0.0, 0.0, -1.0])
-    # the top: the helix end (foot 3, bend of radius 8 from vertical to the helix's slope, 1.25 x 30 of helix)
+    # the top: the helix end (foot 25, bend of radius 8 from vertical to the helix's slope, 1.25 x 40 of helix)
     # plus the tilted end cap's reach, rod radius x cos(slope)
-    rise = 30.0 / (2 * math.pi)
+    rise = 40.0 / (2 * math.pi)
     slope = math.atan2(rise, 15.0)  # of the helix above horizontal
-    top = 3.0 + 8.0 * math.cos(slope) + 37.5 + 3.0 * math.cos(slope)
+    top = 25.0 + 8.0 * math.cos(slope) + 50.0 + 3.0 * math.cos(slope)
     assert rod.bounds[1, 2] == pytest.approx(top, abs=0.01)
 
 

@@ -152,7 +152,28 @@ def _cut(
     child, given_back = _below_later_siblings(parts[best], siblings)
     others = [p for k, p in enumerate(parts) if k != best]
     rest = mf.Manifold.batch_boolean([negative, *others, *given_back], mf.OpType.Add)
-    return child, rest
+    # A plane through a curved branch (a spiral) meets it again further on: what lies past that second
+    # crossing is cut off from the parent and hangs on the child, so it goes with the child.
+    kept, carried = _split_off_base(rest, piece, bed_z)
+    if carried:
+        child = mf.Manifold.batch_boolean([child, *carried], mf.OpType.Add)
+    return child, kept
+
+
+def _split_off_base(rest: mf.Manifold, piece: _Piece, bed_z: float) -> tuple[mf.Manifold, list[mf.Manifold]]:
+    """(the parts of ``rest`` still joined to what ``piece`` stands on, the parts that are not)."""
+    parts = rest.decompose()
+    if len(parts) <= 1:
+        return rest, []
+    if piece.plane is None:
+        based = [_touches_bed(p, bed_z) for p in parts]
+    else:
+        based = [_face_distance(p, piece.plane) <= FACE_REACH_MM for p in parts]
+    if not any(based):
+        return rest, []
+    kept = [p for p, b in zip(parts, based, strict=True) if b]
+    carried = [p for p, b in zip(parts, based, strict=True) if not b]
+    return mf.Manifold.batch_boolean(kept, mf.OpType.Add), carried
 
 
 def _owner(pieces: list[_Piece], plane: CutPlane) -> int | None:

@@ -3,7 +3,7 @@
 1. The surface as an oriented point cloud: the input cloud, or samples of the mesh.
 2. Concave joints between supervoxels give the first planes (``fiveaxis.concavity``).
 3. Each component's L1-medial skeleton gives planes where it turns away from the component's build
-   direction (``fiveaxis.skeleton``); cutting there repeats until no component turns too far.
+   direction (``fiveaxis.skeleton``), walking it from its base to its ends.
 4. The planes cut the mesh into a component tree (``fiveaxis.components``), in print order.
 """
 
@@ -26,8 +26,6 @@ from pentaslice_contracts.settings import FiveAxisSettings
 SKELETON_SAMPLES = 1000
 """Down-sampled points the L1-medial skeleton contracts (the paper's few hundred to a thousand)."""
 MIN_COMPONENT_POINTS = 2000
-SKELETON_ROUNDS = 3
-"""Cutting at skeleton turns, then looking again at the new components, this many times at most."""
 
 
 REACH_SLACK_DEG = 5.0
@@ -97,14 +95,15 @@ def segment_branches(
         else:
             warnings.append(_unreachable(plane, max_tilt_deg))
     tree = split_components(mesh, planes)
-    for round_ in range(SKELETON_ROUNDS):
-        found = [p for c in tree.components for p in _skeleton_planes(c, settings, round_)]
-        new = [p for p in found if not any(_same_plane(p, q) for q in planes)]
-        turned = [_reachable(p, max_tilt_deg) for p in new]
-        usable = [p for p in turned if p is not None]
-        warnings.extend(_unreachable(p, max_tilt_deg) for p, r in zip(new, turned, strict=True) if r is None)
-        if not usable:
-            break
+    # One skeleton walk per component of the concave split: each walk follows its branch to the end,
+    # turning the build direction at every plane it places, so the components those planes make need
+    # no second look (their short skeletons would only add noise).
+    found = [p for c in tree.components for p in _skeleton_planes(c, settings, 0)]
+    new = [p for p in found if not any(_same_plane(p, q) for q in planes)]
+    turned = [_reachable(p, max_tilt_deg) for p in new]
+    warnings.extend(_unreachable(p, max_tilt_deg) for p, r in zip(new, turned, strict=True) if r is None)
+    usable = [p for p in turned if p is not None]
+    if usable:
         planes.extend(usable)
         tree = split_components(mesh, planes)
     warnings.extend(tree.warnings)
