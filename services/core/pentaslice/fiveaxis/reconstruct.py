@@ -23,6 +23,7 @@ NEIGHBOURS = 8
 PAD_CELLS = 5
 BAND_CELLS = 3
 COARSE = 4
+FLOOR_BAND_MM = 0.5
 CLEAR_VOTE = 0.8
 """A region off the band takes the band's sign along its edge when this share of that edge agrees."""
 MAX_GRID_POINTS = 12_000_000
@@ -53,7 +54,7 @@ def _signed_distance(
     """
     distance, index = tree.query(grid, k=NEIGHBOURS)
     along = np.einsum("gkj,gkj->gk", anchors[index] - grid[:, None, :], normals[index])
-    weight = np.exp(-((distance / step) ** 2)) + 1e-12
+    weight = np.exp(-((distance / (0.3 * step)) ** 2)) + 1e-12
     out: FloatArray = (weight * along).sum(axis=1) / weight.sum(axis=1)
     return out
 
@@ -154,7 +155,24 @@ def surface_from_cloud(cloud: PointCloud, spacing_mm: float, name: str = "cloud"
     signed = float(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum()) / 6.0
     if signed < 0.0:
         mesh = Mesh(mesh.vertices, mesh.faces[:, ::-1])
-    return mesh
+    return _flat_bottom(mesh, points, name)
+
+
+def _flat_bottom(mesh: Mesh, points: FloatArray, name: str) -> Mesh:
+    """``mesh`` cut flat where the scan stood: at the median height of the samples within FLOOR_BAND_MM
+    of the lowest one (the base face's samples, whose noise spreads them about it).
+
+    The distance field rounds convex edges outwards a little, so the lowest corner of the surface
+    would be a point below the real base; the part must stand on its base face, not on that point.
+    """
+    from pentaslice.fiveaxis.components import from_manifold, to_manifold
+
+    z = points[:, 2]
+    floor = float(np.median(z[z <= z.min() + FLOOR_BAND_MM]))
+    solid = to_manifold(mesh).trim_by_plane((0.0, 0.0, 1.0), floor)
+    if solid.is_empty():
+        raise MeshError(f"{name}: the points enclose no volume above their lowest ones")
+    return from_manifold(solid)
 
 
 def _largest_body(mesh: Mesh) -> Mesh:

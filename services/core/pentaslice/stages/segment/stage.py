@@ -26,6 +26,9 @@ from pentaslice_contracts.settings import FiveAxisSettings
 SKELETON_SAMPLES = 1000
 """Down-sampled points the L1-medial skeleton contracts (the paper's few hundred to a thousand)."""
 MIN_COMPONENT_POINTS = 2000
+TURN_SLACK_DEG = 2.0
+"""A turn this close to the limit counts as past it: a branch whose joint plane was tilted back onto
+the limit turns by exactly the limit, and skeleton noise must not decide whether it is cut."""
 
 
 REACH_SLACK_DEG = 5.0
@@ -63,7 +66,7 @@ def _skeleton_planes(component: Component, settings: FiveAxisSettings, seed: int
         skeleton,
         _component_start(component),
         component.build_direction,
-        settings.skeleton_turn_deg,
+        settings.skeleton_turn_deg - TURN_SLACK_DEG,
         min_length_mm=max(2.0 * radius, 1.0),
     )
     return list(planes)
