@@ -132,7 +132,8 @@ def _segment(job: Job, values: Mapping[str, Any], progress: Progress | None) -> 
 
     tilt = job.profile.table.a_max_deg if job.profile.table is not None else 0.0
     model = values["model"]
-    return {"components": segment_branches(model.mesh, job.settings.fiveaxis, tilt, model.cloud)}
+    name = model.parts[0].name if model.parts else "the part"
+    return {"components": segment_branches(model.mesh, job.settings.fiveaxis, tilt, model.cloud, name)}
 
 
 def _slice_components(job: Job, values: Mapping[str, Any], progress: Progress | None) -> dict[str, Any]:

@@ -103,16 +103,28 @@ def _face_distance(solid: mf.Manifold, plane: CutPlane) -> float:
     return float(shapely.distance(hull, shapely.Point(0.0, 0.0)))
 
 
+def _holds(solid: mf.Manifold, point: FloatArray) -> bool:
+    """Whether ``point`` lies in ``solid`` (or within FACE_REACH_MM of it)."""
+    probe = mf.Manifold.cube((2 * FACE_REACH_MM,) * 3, center=True).translate(tuple(point))
+    return bool((solid ^ probe).volume() > 0.0)
+
+
 def _touches_bed(solid: mf.Manifold, bed_z: float) -> bool:
     return bool(solid.bounding_box()[2] <= bed_z + ON_PLANE_MM)
 
 
 def _siblings(plane: CutPlane, planes: Sequence[CutPlane]) -> list[CutPlane]:
-    """The ``planes`` that cut off a branch beside ``plane``'s rather than inside or under it."""
+    """The ``planes`` that cut off a branch beside ``plane``'s rather than inside or under it.
+
+    Only joints fork: skeleton planes follow one branch in a chain, each inside the last one's piece.
+    """
+    if plane.kind != "concave":
+        return []
     return [
         q
         for q in planes
         if q is not plane
+        and q.kind == "concave"
         and float(plane.side(q.point[None])[0]) < -ON_PLANE_MM
         and float(q.side(plane.point[None])[0]) < -ON_PLANE_MM
     ]
@@ -149,6 +161,9 @@ def _cut(
     best = int(np.argmin(reach))
     if reach[best] > FACE_REACH_MM or _touches_bed(parts[best], bed_z):
         return None
+    # a later plane is a sibling only if its point is not on this branch (a spiral's later turns
+    # can lie on the far side of this plane and still belong to it)
+    siblings = [q for q in siblings if not _holds(parts[best], q.point)]
     child, given_back = _below_later_siblings(parts[best], siblings)
     others = [p for k, p in enumerate(parts) if k != best]
     rest = mf.Manifold.batch_boolean([negative, *others, *given_back], mf.OpType.Add)

@@ -23,8 +23,8 @@ def component_overhang_mm2(
 ) -> float:
     """Area (mm^2) of ``component``'s surface facing down more than ``overhang_deg`` from its build direction's walls.
 
-    A face overhangs when its outward normal is within (90 - ``overhang_deg``) degrees of straight
-    down (minus the build direction). Faces on a cut plane (the component's base, its children's
+    A face overhangs when it is tilted more than ``overhang_deg`` from a wall parallel to the build
+    direction (0: a wall, 90: a ceiling). Faces on a cut plane (the component's base, its children's
     bases) and faces on the bed do not count.
     """
     tri = component.mesh.triangles
@@ -32,7 +32,8 @@ def component_overhang_mm2(
     doubled = np.linalg.norm(cross, axis=1)
     normals = cross / np.maximum(doubled, 1e-300)[:, None]
     centres = tri.mean(axis=1)
-    down = normals @ component.build_direction < -np.cos(np.radians(overhang_deg)) - 1e-9
+    # tilted theta from vertical, a face's normal makes n . d = -sin(theta) with the build direction
+    down = normals @ component.build_direction < -np.sin(np.radians(overhang_deg)) - 1e-9
     on_bed = (np.abs(centres[:, 2] - bed_z) < 10 * ON_PLANE_MM) & (normals[:, 2] < -1.0 + 1e-6)
     inside = on_bed
     for plane in cuts:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pentaslice.fiveaxis.components import Component, split_components
+from pentaslice.fiveaxis.components import Component, ComponentTree, split_components
 from pentaslice.fiveaxis.concavity import concave_joints
 from pentaslice.fiveaxis.normals import prepare_cloud
 from pentaslice.fiveaxis.overhang import residual_overhang_mm2
@@ -26,6 +26,11 @@ from pentaslice_contracts.settings import FiveAxisSettings
 SKELETON_SAMPLES = 1000
 """Down-sampled points the L1-medial skeleton contracts (the paper's few hundred to a thousand)."""
 MIN_COMPONENT_POINTS = 2000
+PRINTABLE_OVERHANG_DEG = 55.0
+"""Steeper than this from its component's direction a surface prints in the air (the issue's support-free rule)."""
+UNPRINTABLE_SHARE = 0.01
+MIN_UNPRINTABLE_MM2 = 25.0
+"""Unprintable surface tolerated: 1 % of the part's surface, at least this much (fitting noise at joints)."""
 TURN_SLACK_DEG = 2.0
 """A turn this close to the limit counts as past it: a branch whose joint plane was tilted back onto
 the limit turns by exactly the limit, and skeleton noise must not decide whether it is cut."""
@@ -113,9 +118,35 @@ def segment_branches(
     if len(tree.components) == 0:
         raise MeshError(f"{name}: segmentation left no component to print")
     overhang = tuple(residual_overhang_mm2(tree, settings.overhang_angle_deg))
+    _refuse_overhangs(tree, name, warnings)
     return Segmentation(
         tree, tuple(planes), len(points), joints.supervoxels, len(joints.edge_points), overhang, tuple(warnings)
     )
+
+
+def _refuse_overhangs(tree: ComponentTree, name: str, notes: list[str]) -> None:
+    """MeshError when the components leave surface that would print in the air.
+
+    Beyond PRINTABLE_OVERHANG_DEG from its own component's direction a surface cannot be printed
+    without support; printing it anyway would be a wrong print, so the job fails and says why.
+    """
+    unprintable = residual_overhang_mm2(tree, PRINTABLE_OVERHANG_DEG)
+    area = sum(_surface_mm2(c.mesh) for c in tree.components)
+    worst = int(np.argmax(unprintable))
+    if unprintable[worst] <= max(MIN_UNPRINTABLE_MM2, UNPRINTABLE_SHARE * area):
+        return
+    reasons = [n for n in notes if "beyond its" in n][:1]
+    why = f" ({reasons[0]})" if reasons else " (a span or a closed loop no table turn can print upright)"
+    raise MeshError(
+        f"{name} cannot print support-free on this machine: {sum(unprintable):.0f} mm^2 of its surface, most of it on"
+        f" component {worst}, still overhangs more than {PRINTABLE_OVERHANG_DEG:.0f} degrees{why}; print it"
+        " planar with supports (mode planar), or change fiveaxis.tilt_limit_deg or fiveaxis.skeleton_turn_deg"
+    )
+
+
+def _surface_mm2(mesh: Mesh) -> float:
+    tri = mesh.triangles
+    return float(np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum() / 2.0)
 
 
 def _same_plane(a: CutPlane, b: CutPlane) -> bool:
