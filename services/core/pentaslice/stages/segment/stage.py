@@ -28,9 +28,10 @@ SKELETON_SAMPLES = 1000
 MIN_COMPONENT_POINTS = 2000
 PRINTABLE_OVERHANG_DEG = 55.0
 """Steeper than this from its component's direction a surface prints in the air (the issue's support-free rule)."""
-UNPRINTABLE_SHARE = 0.01
-MIN_UNPRINTABLE_MM2 = 25.0
-"""Unprintable surface tolerated: 1 % of the part's surface, at least this much (fitting noise at joints)."""
+UNPRINTABLE_SHARE = 0.02
+MIN_UNPRINTABLE_MM2 = 50.0
+"""Unprintable surface tolerated: 2 % of the part's surface, at least this much: fitting noise at
+joints, and the ripples a scan's reconstructed surface has, whose facets point every way."""
 TURN_SLACK_DEG = 2.0
 """A turn this close to the limit counts as past it: a branch whose joint plane was tilted back onto
 the limit turns by exactly the limit, and skeleton noise must not decide whether it is cut."""
@@ -97,6 +98,14 @@ def segment_branches(
     warnings = list(notes)
     planes: list[CutPlane] = []
     for plane in joints.planes:
+        if plane.rms_mm > joints.seed_resolution_mm:
+            # a fold that no plane follows (an organic blob's creases): cutting there would not free a branch
+            where = ", ".join(f"{c:.1f}" for c in plane.point)
+            warnings.append(
+                f"the concave fold at ({where}) mm is not flat enough to cut at (its points lie {plane.rms_mm:.1f} mm"
+                " from the best plane), so it was not used"
+            )
+            continue
         reached = _reachable(plane, max_tilt_deg)
         if reached is not None:
             planes.append(reached)
@@ -136,7 +145,11 @@ def _refuse_overhangs(tree: ComponentTree, name: str, notes: list[str]) -> None:
     if unprintable[worst] <= max(MIN_UNPRINTABLE_MM2, UNPRINTABLE_SHARE * area):
         return
     reasons = [n for n in notes if "beyond its" in n][:1]
-    why = f" ({reasons[0]})" if reasons else " (a span or a closed loop no table turn can print upright)"
+    why = (
+        f" ({reasons[0]})"
+        if reasons
+        else " (overhangs no cut at a joint or a skeleton turn frees: a span, a loop, a blob)"
+    )
     raise MeshError(
         f"{name} cannot print support-free on this machine: {sum(unprintable):.0f} mm^2 of its surface, most of it on"
         f" component {worst}, still overhangs more than {PRINTABLE_OVERHANG_DEG:.0f} degrees{why}; print it"
