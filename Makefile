@@ -40,6 +40,7 @@ bench: install  ## side-by-side figures against peer slicers, contour slicing, t
 	$(BIN)/python benchmarks/bench_slice.py --models $(MODELS)
 	$(BIN)/python benchmarks/bench_contours.py
 	$(BIN)/python benchmarks/bench_supports.py --models $(MODELS)
+	$(BIN)/python benchmarks/bench_fiveaxis.py --models $(MODELS)
 	$(BIN)/python benchmarks/bench_service.py
 
 clean:  ## remove the virtual environment and outputs

@@ -6,14 +6,17 @@ import struct
 import time
 from pathlib import Path
 
+import trimesh
+from fiveaxis_parts import sampled_cloud, xyz_bytes
 from worker_harness import SLOW_SLICE, Harness, in_stage, stage_finished_counts, status_counts
 
 from pentaslice import pipeline
 from pentaslice.gcode_reader import read_gcode
+from pentaslice.geometry.types import Mesh
 from pentaslice.pipeline import slice_model
 from pentaslice.stages.load import ModelSource
 from pentaslice_contracts import Settings, apply_overrides, load_profile
-from pentaslice_contracts.jobs import PLANAR_STAGES, JobRecord, JobStatus
+from pentaslice_contracts.jobs import FIVE_AXIS_STAGES, PLANAR_STAGES, JobRecord, JobStatus
 
 
 def nan_stl() -> bytes:
@@ -21,6 +24,33 @@ def nan_stl() -> bytes:
     nan = float("nan")
     triangle = struct.pack("<12fH", 0, 0, 1, nan, nan, nan, 1, 0, 0, 0, 1, 0, 0)
     return b"\0" * 80 + struct.pack("<I", 1) + triangle
+
+
+def test_five_axis_point_cloud_job_runs_every_stage_and_matches_the_in_process_pipeline(
+    harness: Harness, worker_process, models_dir: Path
+) -> None:
+    """A scan of y_shape.stl (100k noisy points, no normals) through the five-axis chain of stage tasks."""
+    worker_process()
+    loaded = trimesh.load(models_dir / "y_shape.stl")
+    points, _ = sampled_cloud(Mesh(loaded.vertices, loaded.faces), 100_000, noise_mm=0.05, seed=1)
+    data = xyz_bytes(points)
+    settings = {"gcode.print_speed_mm_s": 40}
+    job_id = harness.submit(data, "scan.xyz", settings=settings, printer="five-axis-ac", mode="five-axis")
+    record = harness.wait_finished(job_id, timeout_s=240)
+    assert record.status is JobStatus.SUCCEEDED, record.error
+    assert set(record.stage_seconds) == set(FIVE_AXIS_STAGES)
+    assert record.report is not None and len(record.report["components"]) == 3
+    assert record.report["baseline"]["savings"]["material_vs_supports_ratio"] < 1.0
+    gcode = harness.artifacts.get_bytes(record.artifacts["gcode"]).decode()
+    expected = slice_model(
+        [ModelSource("scan.xyz", data)],
+        apply_overrides(Settings(), settings),
+        load_profile("five-axis-ac"),
+        mode="five-axis",
+    )
+    assert gcode == expected.gcode.text
+    started = [e.stage for e in harness.events(job_id) if e.type == "stage" and e.message == "started"]
+    assert started == list(FIVE_AXIS_STAGES)
 
 
 def test_planar_job_runs_every_stage_and_matches_the_in_process_pipeline(

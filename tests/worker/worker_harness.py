@@ -42,6 +42,7 @@ class Harness:
         settings: dict[str, Any] | None = None,
         printer: str = "generic-3axis",
         owner: str = "tester",
+        mode: str = "planar",
     ) -> str:
         data = source.read_bytes() if isinstance(source, Path) else source
         source_name = name or (source.name if isinstance(source, Path) else "upload.stl")
@@ -55,6 +56,7 @@ class Harness:
             source_name=source_name,
             source_key=key,
             source_bytes=len(data),
+            mode=mode,
         )
         self.jobs.create(record)
         self.send("ingest", job_id)
