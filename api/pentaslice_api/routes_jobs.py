@@ -19,6 +19,7 @@ from pentaslice_api.validation import (
     check_complete,
     check_kind,
     check_mode,
+    check_mode_printer,
     check_printer,
     parse_settings,
     sniff,
@@ -114,6 +115,7 @@ class _FormChecks:
     def finish(self, filename: str, size: int) -> str:
         """The job's mode, once every field and the whole file are in (the mode may follow the file)."""
         mode = self.mode or DEFAULT_MODE
+        check_mode_printer(mode, self.printer, self.profiles)
         if self.format is not None:
             check_kind(filename, self.format, mode)
             check_complete(filename, self.format, self.head, size)

@@ -84,6 +84,20 @@ def parse_settings(raw: str) -> dict[str, Any]:
     return resolved
 
 
+def check_mode_printer(mode: str, printer: str, profiles: Mapping[str, PrinterProfile]) -> None:
+    """422 for five-axis mode on a printer whose table cannot tilt and turn (the job would only fail later)."""
+    kinematics = profiles[printer].kinematics
+    if mode == "five-axis" and kinematics != "xyzac-trt":
+        five = [name for name, p in profiles.items() if p.kinematics == "xyzac-trt"]
+        message = (
+            f"mode 'five-axis' needs a printer whose table tilts and turns; '{printer}' is {kinematics}"
+            f" (five-axis printers: {', '.join(five) or 'none'})"
+        )
+        raise ProblemError(
+            422, message, kind="mode-needs-five-axis-printer", errors=[FieldProblem(field="printer", message=message)]
+        )
+
+
 def check_printer(name: str, profiles: Mapping[str, PrinterProfile]) -> str:
     """A built-in printer profile name (never a path: the API does not read server files)."""
     name = name.strip()

@@ -16,7 +16,8 @@ from pentaslice_api.problems import ProblemError
 from pentaslice_api.ranges import ByteRange, UnsatisfiableRange, parse_range
 from pentaslice_api.sse import format_event, is_stream_id
 from pentaslice_api.upload import clean_filename, multipart_boundary
-from pentaslice_api.validation import check_complete, check_mode, parse_settings
+from pentaslice_api.validation import check_complete, check_mode, check_mode_printer, parse_settings
+from pentaslice_contracts import builtin_profiles
 from pentaslice_contracts.jobs import JobEvent, JobStatus
 
 
@@ -94,11 +95,14 @@ def test_parse_settings_refuses_nan_and_infinity() -> None:
         assert caught.value.errors and caught.value.errors[0].field == "settings.slice.layer_height_mm"
 
 
-def test_mode_five_axis_is_not_available_yet() -> None:
-    assert check_mode(" planar ") == "planar"
+def test_modes_and_the_printer_five_axis_needs() -> None:
+    assert check_mode(" planar ") == "planar" and check_mode("five-axis") == "five-axis"
+    profiles = builtin_profiles()
+    check_mode_printer("five-axis", "five-axis-ac", profiles)
+    check_mode_printer("planar", "generic-3axis", profiles)
     with pytest.raises(ProblemError) as caught:
-        check_mode("five-axis")
-    assert caught.value.status == 422 and "issue 5" in caught.value.detail
+        check_mode_printer("five-axis", "generic-3axis", profiles)
+    assert caught.value.status == 422 and "five-axis printers: five-axis-ac" in caught.value.detail
 
 
 def test_check_complete_knows_binary_from_ascii_stl() -> None:

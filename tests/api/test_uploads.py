@@ -32,7 +32,8 @@ BAD_UPLOADS: list[tuple[str, bytes, str, dict[str, str], int, str, str | None]] 
     ("settings nested too deep", BOX, "part.stl", {"settings": "[" * 5000 + "]" * 5000}, 422, "", "settings"),
     ("unknown printer", BOX, "part.stl", {"printer": "prusa-mk9"}, 422, "unknown printer", "printer"),
     ("printer as a server path", BOX, "part.stl", {"printer": "/etc/passwd"}, 422, "unknown printer", "printer"),
-    ("five-axis mode", BOX, "part.stl", {"mode": "five-axis"}, 422, "not available yet", "mode"),
+    ("five-axis mode on a 3-axis printer", BOX, "part.stl", {"mode": "five-axis"}, 422, "needs a printer whose table",
+     "printer"),
     ("unknown mode", BOX, "part.stl", {"mode": "sideways"}, 422, "unknown mode", "mode"),
     ("unknown form field", BOX, "part.stl", {"colour": "red"}, 422, "unknown form field", "colour"),
 ]  # fmt: skip
@@ -73,7 +74,7 @@ def test_fields_before_the_file_are_refused_before_the_file_is_read(api: Running
     sent = {"bytes": 0}
 
     def body() -> Iterator[bytes]:
-        yield b'--B\r\nContent-Disposition: form-data; name="mode"\r\n\r\nfive-axis\r\n'
+        yield b'--B\r\nContent-Disposition: form-data; name="mode"\r\n\r\nsideways\r\n'
         yield b'--B\r\nContent-Disposition: form-data; name="file"; filename="a.stl"\r\n\r\n'
         for _ in range(200):  # up to 200 MiB, but the server answers after the mode field
             sent["bytes"] += 1 << 20
