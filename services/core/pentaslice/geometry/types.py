@@ -56,7 +56,8 @@ class Mesh:
 def signed_area(points: FloatArray) -> float:
     """Shoelace area of a closed ring given without its closing point; > 0 when counter-clockwise."""
     x, y = points[:, 0], points[:, 1]
-    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+    # np.roll(y, -1), without its overhead: this runs for every ring of every layer
+    return 0.5 * float(np.dot(x, np.concatenate([y[1:], y[:1]])) - np.dot(y, np.concatenate([x[1:], x[:1]])))
 
 
 @dataclass(frozen=True)

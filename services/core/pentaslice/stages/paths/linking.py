@@ -21,10 +21,10 @@ def _candidates(h: Hatch, max_connector_mm: float, linkable: np.ndarray | None) 
     ring = bnd.ring[h.edge]
     order = np.lexsort((h.arc_mm, ring))
     ring_sorted = ring[order]
-    nxt = np.roll(order, -1)
+    nxt = np.concatenate([order[1:], order[:1]])
     # the last crossing of each ring links forward to the first one of the same ring
-    last = np.flatnonzero(np.r_[ring_sorted[1:] != ring_sorted[:-1], True])
-    first = np.r_[0, last[:-1] + 1]
+    last = np.flatnonzero(np.append(ring_sorted[1:] != ring_sorted[:-1], True))
+    first = np.concatenate([[0], last[:-1] + 1])
     nxt[last] = order[first]
     a, b = order, nxt
     gap = h.arc_mm[b] - h.arc_mm[a]

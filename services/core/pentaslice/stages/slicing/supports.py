@@ -155,8 +155,10 @@ def _cells_section(columns: SupportColumns, mask: np.ndarray) -> mf.CrossSection
     padded = np.zeros((mask.shape[0], mask.shape[1] + 2), dtype=np.int8)
     padded[:, 1:-1] = mask
     change = np.diff(padded, axis=1)
-    row, start = np.nonzero(change == 1)
-    _, end = np.nonzero(change == -1)
+    # One scan of the grid: along each row, run starts (+1) and ends (-1) alternate.
+    rows, cols = np.nonzero(change)
+    starting = change[rows, cols] == 1
+    row, start, end = rows[starting], cols[starting], cols[~starting]
     # Same (start, end) on consecutive rows: one rectangle.
     order = np.lexsort((row, end, start))
     row, start, end = row[order], start[order], end[order]

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy import ndimage
 
 from pentaslice.geometry.raycast import SortedHits
 from pentaslice.stages.supports.hits import Entries, inside_part
@@ -32,6 +31,8 @@ def bridged_entries(
     flat = np.flatnonzero(entries.normal_z < -np.cos(np.radians(_FLAT_DEG)))
     if len(flat) == 0:
         return bridged
+    from scipy import ndimage  # here, not at the top: scipy.ndimage costs 0.1 s of start-up, supported parts only
+
     columns = hits.grid.columns
     cell = hits.grid.cell_mm
     # Rounded, not floored: flat ceilings sit on layer boundaries, where float noise would split them.
@@ -63,6 +64,8 @@ def bridged_entries(
 
 def _bridgeable(labels: np.ndarray, count: int, rim: np.ndarray, anchors: np.ndarray, max_cells: float) -> np.ndarray:
     """(count + 1,) bool by span label (label 0, no span, is False)."""
+    from scipy import ndimage  # see bridged_entries
+
     ok = np.zeros(count + 1, dtype=bool)
     if not anchors.any():
         return ok

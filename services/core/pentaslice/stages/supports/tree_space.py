@@ -8,7 +8,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import ndimage
 
 from pentaslice.geometry.raycast import SortedHits
 from pentaslice.geometry.types import FloatArray, IntArray
@@ -251,6 +250,8 @@ def slab_distances(
     cell: IntArray, enter: FloatArray, leave: FloatArray, rows: int, cols: int, levels: int, rules: Rules
 ) -> Uint8Array:
     """(levels, cells) uint8: distance to the part per slab, in 1/units cells (see :class:`Part`)."""
+    from scipy import ndimage  # here, not at the top: scipy.ndimage costs 0.1 s of start-up, tree supports only
+
     dz = rules.dz_mm
     first = np.clip(np.floor(enter / dz), 0, None).astype(np.int64)
     last = np.minimum(np.ceil(leave / dz).astype(np.int64) - 1, levels - 1)
