@@ -17,6 +17,8 @@ $(BIN)/pentaslice: services/contracts/pyproject.toml services/core/pyproject.tom
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q -e services/contracts -e services/core -e services/store -e worker -e api \
 		-r requirements-dev.txt
+	@# the environment may forbid writing bytecode at import: compile once, or every run recompiles
+	$(BIN)/python -m compileall -q services worker api
 	@touch $@
 
 install: $(BIN)/pentaslice  ## create .venv with every part installed editable, plus test tools

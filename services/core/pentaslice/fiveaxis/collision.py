@@ -24,7 +24,6 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.ndimage import distance_transform_edt
 from scipy.spatial import cKDTree
 
 from pentaslice.geometry.types import FloatArray, IntArray
@@ -295,6 +294,8 @@ class _Checker:
             obstacles, cells = obstacles.pick(inside), cells[inside]
         if len(obstacles.height) == 0:
             return None
+        from scipy.ndimage import distance_transform_edt  # only five-axis jobs: planar slices skip its import
+
         empty = np.ones(shape, dtype=bool)
         tip_cells = np.floor((tips[:, :2] - low) / GRID_MM).astype(np.int64)
         empty[tip_cells[:, 0], tip_cells[:, 1]] = False
