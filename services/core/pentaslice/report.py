@@ -40,6 +40,25 @@ def estimate_dict(gcode: GcodeProgram, support_filament_mm: float) -> dict[str, 
     }
 
 
+def _placement(values: Mapping[str, Any], model: LoadedModel, seconds: dict[str, float]) -> dict[str, Any]:
+    """The report entries every mode shares: how the parts were turned and placed, and stage times."""
+    return {
+        "orientation": values["orientation"],
+        "stage_seconds": seconds,
+        "parts": [
+            {
+                "name": p.name,
+                "triangles": p.triangles,
+                "offset_mm": p.offset_mm,
+                "size_mm": p.size_mm,
+                "rotation_deg": p.rotation_deg,
+            }
+            for p in model.parts
+        ],
+        "mesh_repairs": model.repairs.summary(),
+    }
+
+
 def planar_report(values: Mapping[str, Any], estimate: Mapping[str, Any], seconds: dict[str, float]) -> dict[str, Any]:
     model: LoadedModel = values["model"]
     stack: LayerStack = values["layers"]
@@ -61,19 +80,7 @@ def planar_report(values: Mapping[str, Any], estimate: Mapping[str, Any], second
             "columns": len(plan.columns),
             "branches": len(plan.tree),
         },
-        "orientation": values["orientation"],
-        "stage_seconds": seconds,
-        "parts": [
-            {
-                "name": p.name,
-                "triangles": p.triangles,
-                "offset_mm": p.offset_mm,
-                "size_mm": p.size_mm,
-                "rotation_deg": p.rotation_deg,
-            }
-            for p in model.parts
-        ],
-        "mesh_repairs": model.repairs.summary(),
+        **_placement(values, model, seconds),
         "section_repairs": {
             "joined_ends": repairs.joined_ends,
             "closed_gaps": repairs.closed_gaps,
@@ -161,18 +168,6 @@ def fiveaxis_report(values: Mapping[str, Any], seconds: dict[str, float]) -> dic
             "concave_edge_points": seg.concave_edge_points,
             "planes": len(seg.planes),
         },
-        "orientation": values["orientation"],
-        "stage_seconds": seconds,
-        "parts": [
-            {
-                "name": p.name,
-                "triangles": p.triangles,
-                "offset_mm": p.offset_mm,
-                "size_mm": p.size_mm,
-                "rotation_deg": p.rotation_deg,
-            }
-            for p in model.parts
-        ],
-        "mesh_repairs": model.repairs.summary(),
+        **_placement(values, model, seconds),
         "warnings": [*model.warnings, *seg.warnings, *toolpaths.warnings],
     }
