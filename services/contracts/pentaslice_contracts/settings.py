@@ -321,7 +321,6 @@ class FiveAxisSettings(_Group):
         le=200.0,
         description="Supervoxel seed spacing; None scales it with the part (1/25 of its diagonal).",
     )
-    colour_weight: float = Field(0.0, ge=0.0, le=10.0, description="Supervoxel distance: weight of colour (w_c).")
     spatial_weight: float = Field(1.0, ge=0.0, le=10.0, description="Supervoxel distance: weight of position (w_s).")
     normal_weight: float = Field(4.0, ge=0.0, le=10.0, description="Supervoxel distance: weight of normals (w_n).")
     tilt_limit_deg: float = Field(
