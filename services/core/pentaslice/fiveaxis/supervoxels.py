@@ -10,7 +10,8 @@ with Ds the distance from the supervoxel's centre and Dn = 1 - n . n_s. PCL uses
 because its normals are unoriented; ours are oriented outwards, and the signed form keeps a
 supervoxel from wrapping round to the far side of a thin wall. Clouds here carry no colour, so
 there is no w_c Dc term (the paper's w_c is 0 too) and no setting for it. After each growth
-pass every supervoxel's centre and normal are recomputed from its voxels and it grows again from the voxel nearest its new centre.
+pass every supervoxel's centre and normal are recomputed from its voxels and it grows again
+from the voxel nearest its new centre.
 
 The growth is vectorised in rounds instead of PCL's per-voxel queue: in each round every voxel
 next to one that changed hands in the previous round considers the supervoxels of those
