@@ -10,7 +10,7 @@ from contextlib import asynccontextmanager
 import anyio.to_thread
 from fastapi import FastAPI
 
-from pentaslice_api import routes_admin, routes_files, routes_jobs, routes_ops
+from pentaslice_api import routes_admin, routes_agent, routes_farm, routes_files, routes_jobs, routes_ops
 from pentaslice_api.config import ApiConfig
 from pentaslice_api.openapi import install_openapi
 from pentaslice_api.problems import install_problem_handlers
@@ -43,6 +43,7 @@ def create_app(config: ApiConfig | None = None) -> FastAPI:
         if created_now:
             _announce_admin_token(token, config)
         app.state.services = svc
+        svc.farm.start()
         gc.freeze()  # the objects of imports and startup never die: keep them out of GC passes (tail latency)
         try:
             yield
@@ -59,7 +60,7 @@ def create_app(config: ApiConfig | None = None) -> FastAPI:
         redoc_url=None,
     )
     install_problem_handlers(app)
-    for module in (routes_jobs, routes_files, routes_admin, routes_ops):
+    for module in (routes_jobs, routes_files, routes_farm, routes_agent, routes_admin, routes_ops):
         app.include_router(module.router)
     install_openapi(app)
     return app

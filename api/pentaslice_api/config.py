@@ -36,6 +36,12 @@ class ApiConfig:
     """Idle time after which an event stream sends a comment line, so proxies keep it open."""
     redis_outage_s: float = 5.0
     """How long a request retries through a Redis outage (a restart) before answering 503."""
+    lease_s: float = 60.0
+    """A print assignment's lease; every agent report renews it, and when it runs out the print is interrupted."""
+    printer_online_s: float = 40.0
+    """A printer whose agent has not called for this long shows as offline and gets no work."""
+    farm_tick_s: float = 1.0
+    """How often each API process looks for expired leases and unmatched prints."""
 
     @classmethod
     def from_env(cls, env: Mapping[str, str] | None = None) -> ApiConfig:
@@ -52,6 +58,9 @@ class ApiConfig:
             artifacts_url=artifacts_url,
             admin_token=env.get("PENTASLICE_ADMIN_TOKEN") or None,
             max_upload_bytes=_positive_int(env, "PENTASLICE_MAX_UPLOAD_BYTES", DEFAULT_MAX_UPLOAD_BYTES),
+            lease_s=_positive_seconds(env, "PENTASLICE_LEASE_S", cls.lease_s),
+            printer_online_s=_positive_seconds(env, "PENTASLICE_PRINTER_ONLINE_S", cls.printer_online_s),
+            farm_tick_s=_positive_seconds(env, "PENTASLICE_FARM_TICK_S", cls.farm_tick_s),
         )
 
 
@@ -65,4 +74,17 @@ def _positive_int(env: Mapping[str, str], name: str, default: int) -> int:
         raise ConfigError(f"{name} must be a whole number of bytes, got {raw!r}") from None
     if value <= 0:
         raise ConfigError(f"{name} must be positive, got {value}")
+    return value
+
+
+def _positive_seconds(env: Mapping[str, str], name: str, default: float) -> float:
+    raw = env.get(name)
+    if raw is None or not raw.strip():
+        return default
+    try:
+        value = float(raw.strip())
+    except ValueError:
+        raise ConfigError(f"{name} must be a number of seconds, got {raw!r}") from None
+    if not 0.0 < value <= 86_400.0:
+        raise ConfigError(f"{name} must be between 0 and 86400 seconds, got {value:g}")
     return value

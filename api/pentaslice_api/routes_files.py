@@ -15,7 +15,7 @@ from pentaslice_api.problems import FieldProblem, ProblemError
 from pentaslice_api.ranges import ByteRange, UnsatisfiableRange, parse_range
 from pentaslice_api.routes_jobs import owned_job
 from pentaslice_api.sse import is_stream_id, job_events
-from pentaslice_api.state import services
+from pentaslice_api.state import Services, services
 from pentaslice_contracts.jobs import PUBLIC_ARTIFACTS, JobRecord
 from pentaslice_store.artifacts import ArtifactStore
 
@@ -110,12 +110,28 @@ async def artifact(
     svc = services(request)
     record = await owned_job(svc, job_id, caller)
     key = _artifact_key(record, name)
+    media_type = MEDIA_TYPES.get(name, "application/octet-stream")
+    return await artifact_response(
+        svc, key, _download_name(record, name), media_type, range_header, if_range, if_none_match
+    )
+
+
+async def artifact_response(
+    svc: Services,
+    key: str,
+    filename: str,
+    media_type: str,
+    range_header: str | None,
+    if_range: str | None,
+    if_none_match: str | None,
+) -> Response:
+    """Stream a stored artifact with its ETag, honouring Range, If-Range and If-None-Match."""
     size = await anyio.to_thread.run_sync(_size, svc.artifacts, key)
     etag = f'"{key}"'  # the key is the content's sha256: a perfect entity tag
     headers = {"ETag": etag, "Accept-Ranges": "bytes", "Cache-Control": "private, no-cache"}
     if if_none_match is not None and etag in {tag.strip() for tag in if_none_match.split(",")} | {"*"}:
         return Response(status_code=304, headers=headers)
-    headers["Content-Disposition"] = _disposition(_download_name(record, name))
+    headers["Content-Disposition"] = _disposition(filename)
     wanted: ByteRange | None = None
     if if_range is None or if_range.strip() == etag:
         try:
@@ -131,5 +147,4 @@ async def artifact(
         body = svc.artifacts.iter_range(key, start, end, DOWNLOAD_CHUNK)
     except KeyError:
         raise ProblemError(404, "the artifact is no longer stored; retry the job", kind="artifact-not-found") from None
-    media_type = MEDIA_TYPES.get(name, "application/octet-stream")
     return StreamingResponse(body, status_code=206 if wanted else 200, media_type=media_type, headers=headers)

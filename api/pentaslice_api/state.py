@@ -14,10 +14,12 @@ from redis.asyncio import Redis as AsyncRedis
 
 from pentaslice_api.auth import TokenCache
 from pentaslice_api.config import ApiConfig
+from pentaslice_api.farm import Farm, FarmTimes
 from pentaslice_contracts import PrinterProfile, builtin_profiles
 from pentaslice_contracts.jobs import QUEUE, task_name
 from pentaslice_store.artifacts import ArtifactStore, open_store
 from pentaslice_store.embedded import celery_broker_url, connect, connect_async
+from pentaslice_store.farm import FarmStore
 from pentaslice_store.jobs import AsyncJobStore, JobStore
 from pentaslice_store.tokens import AsyncTokenStore, TokenStore
 
@@ -75,6 +77,7 @@ class Services:
     token_cache: TokenCache
     probe: WorkerProbe
     profiles: dict[str, PrinterProfile]
+    farm: Farm
 
     @classmethod
     def open(cls, config: ApiConfig) -> Services:
@@ -94,6 +97,10 @@ class Services:
             token_cache=TokenCache(AsyncTokenStore(async_client).verify, config.token_cache_s),
             probe=WorkerProbe(celery, config.worker_ping_timeout_s, config.ready_cache_s),
             profiles=builtin_profiles(),
+            farm=Farm(
+                FarmStore(async_client),
+                FarmTimes(lease_s=config.lease_s, online_s=config.printer_online_s, tick_s=config.farm_tick_s),
+            ),
         )
 
     def enqueue(self, job_id: str, stage: str, run: int) -> None:
@@ -101,6 +108,7 @@ class Services:
         self.celery.send_task(task_name(stage), args=[job_id, run], queue=QUEUE)
 
     async def close(self) -> None:
+        await self.farm.stop()
         await self.aredis.aclose()
         self.redis.close()
         self.celery.close()

@@ -7,6 +7,19 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from pentaslice_contracts.farm import (
+    AgentCommand,
+    Checkpoint,
+    FirmwareInfo,
+    PrintConstraints,
+    PrinterCapabilities,
+    PrinterState,
+    PrintProgress,
+    PrintRecord,
+    PrintState,
+    ProgressReport,
+    Reason,
+)
 from pentaslice_contracts.jobs import PUBLIC_ARTIFACTS, JobError, JobMode, JobRecord, JobStatus
 
 
@@ -115,3 +128,59 @@ class Readiness(BaseModel):
     status: str
     redis: bool
     workers: int
+
+
+class PrinterView(BaseModel):
+    """A printer as clients see it: ``state`` is ``offline`` when its agent went quiet."""
+
+    model_config = ConfigDict(frozen=True)
+
+    id: str
+    name: str
+    tags: list[str]
+    state: PrinterState
+    online: bool
+    capabilities: PrinterCapabilities | None
+    firmware: FirmwareInfo | None
+    current_print: str | None
+    progress: PrintProgress | None = Field(description="The current print's last reported progress.")
+    last_seen_at: datetime | None
+    agent_version: str | None
+    created_at: datetime
+    updated_at: datetime
+
+
+class PrintView(BaseModel):
+    """A print in the farm queue (the lease id stays between the API and the agent)."""
+
+    model_config = ConfigDict(frozen=True)
+
+    id: str
+    owner: str
+    job_id: str
+    name: str
+    requested_printer: str | None
+    printer_id: str | None
+    constraints: PrintConstraints
+    priority: int
+    state: PrintState
+    progress: PrintProgress | None
+    checkpoint: Checkpoint | None
+    reason: Reason | None
+    gcode_sha256: str
+    gcode_bytes: int
+    lease_expires_at: datetime | None
+    pending_commands: list[AgentCommand]
+    created_at: datetime
+    updated_at: datetime
+    started_at: datetime | None
+    finished_at: datetime | None
+
+
+def print_view(record: PrintRecord) -> PrintView:
+    return PrintView.model_validate(record.model_dump(exclude={"lease_id", "gcode_key", "last_seq"}))
+
+
+class StoredReport(BaseModel):
+    id: str = Field(description="Stream id: pass as ?after= for the next page.")
+    report: ProgressReport
