@@ -80,7 +80,7 @@ def match(
     on_printers: dict[str, int] = defaultdict(int)
     for record in active:
         on_printers[record.owner] += 1
-    free = sorted(idle_printers, key=_spare)
+    free = sorted((p for p in idle_printers if p.capabilities is not None), key=_spare)
     waiting = sorted(queued, key=lambda p: (-p.priority, p.created_at, p.id))
     matches: list[Match] = []
     while waiting and free:

@@ -69,7 +69,12 @@ def poll(api: RunningApi, printer_id: str, headers: dict[str, str], wait: float 
 
 
 def report(
-    api: RunningApi, printer_id: str, headers: dict[str, str], assignment: dict[str, Any], seqs: list[int], line: int = 10
+    api: RunningApi,
+    printer_id: str,
+    headers: dict[str, str],
+    assignment: dict[str, Any],
+    seqs: list[int],
+    line: int = 10,
 ) -> Any:
     reports = [{"seq": s, "progress": {"line": line + s, "lines_total": 200, "percent": min(100.0, s)}} for s in seqs]
     return api.client.post(
