@@ -222,16 +222,25 @@ def connect(url: str, outage_s: float = 30.0) -> redis.Redis:
     )
 
 
+ASYNC_POOL_CONNECTIONS = 64
+"""Redis connections of one API process (the pub/sub subscriber holds one of them)."""
+
+
 def connect_async(url: str, outage_s: float = 5.0) -> redis.asyncio.Redis:
     """Like ``connect`` for redis.asyncio; a shorter default outage, so API requests fail fast."""
     retries = _retries_for(outage_s)
-    return redis.asyncio.Redis.from_url(
+    # A bounded pool that makes a request wait for a free connection: a thousand agents' long polls
+    # must queue for Redis for a moment, not fail with "Too many connections".
+    pool = redis.asyncio.BlockingConnectionPool.from_url(
         url,
+        max_connections=ASYNC_POOL_CONNECTIONS,
+        timeout=outage_s,
         decode_responses=True,
         retry=AsyncRetry(ExponentialBackoff(cap=1.0, base=0.02), retries),
         retry_on_error=_retry_errors(),
         health_check_interval=30,
     )
+    return redis.asyncio.Redis(connection_pool=pool)
 
 
 def _retries_for(outage_s: float) -> int:
