@@ -6,8 +6,13 @@
 #
 # Workers on other hosts join by pointing PENTASLICE_REDIS_URL at this Redis (or a Sentinel setup)
 # and PENTASLICE_ARTIFACTS at one shared S3-compatible bucket (s3://bucket/prefix) instead of the
-# local volume. The printer agent joins this file under a "printer" profile with issue 6; there is
-# no placeholder service for it until then.
+# local volume.
+#
+# A printer attached to this host (profile "printer"): add the printer once, then start its agent.
+#   curl -H "Authorization: Bearer $ADMIN" -d '{"name":"mk3"}' -H 'Content-Type: application/json' \
+#        http://localhost:8000/v1/printers              # answers the printer id and its agent key
+#   PRINTER_ID=... PENTASLICE_AGENT_KEY=... PRINTER_DEVICE=/dev/ttyACM0 docker compose --profile printer up -d
+# On a separate printer host, run only the agent image with --api pointing at this server.
 
 x-pentaslice-env: &pentaslice-env
   PENTASLICE_REDIS_URL: redis://redis:6379/0
@@ -77,6 +82,42 @@ services:
     restart: unless-stopped
     # No container_name and no published port, so `--scale worker=N` can run N of them.
 
+  printer-agent:
+    profiles: ["printer"]
+    build:
+      context: .
+      dockerfile: printer-agent/Dockerfile
+    environment:
+      PENTASLICE_AGENT_KEY: ${PENTASLICE_AGENT_KEY:?set PENTASLICE_AGENT_KEY to the key POST /v1/printers answered}
+    command:
+      - "--api"
+      - "http://api:8000"
+      - "--printer-id"
+      - "${PRINTER_ID:?set PRINTER_ID to the id POST /v1/printers answered}"
+      - "--port"
+      - "/dev/printer"
+      - "--baud"
+      - "${PRINTER_BAUD:-250000}"
+      - "--kinematics"
+      - "${PRINTER_KINEMATICS:-xyz}"
+      - "--build-volume"
+      - "${PRINTER_BUILD_VOLUME:-220,220,250}"
+      - "--nozzle"
+      - "${PRINTER_NOZZLE:-0.4}"
+      - "--material"
+      - "${PRINTER_MATERIAL:-PLA}"
+    devices:
+      - "${PRINTER_DEVICE:-/dev/ttyUSB0}:/dev/printer"
+    volumes:
+      - agent-state:/state
+    depends_on:
+      api:
+        condition: service_healthy
+    # A stop lets the agent hand its print back as interrupted (it never resumes one by itself).
+    stop_grace_period: 30s
+    restart: unless-stopped
+
 volumes:
+  agent-state:
   redis-data:
   pentaslice-data:

@@ -237,3 +237,33 @@ def test_agent_restart_interrupts_the_print_it_held(api: RunningApi) -> None:
     hello(api, printer_id, key)  # restarted: it no longer holds the print
     shown = api.client.get(f"/v1/prints/{created['id']}", headers=user).json()
     assert shown["state"] == "interrupted" and shown["reason"]["kind"] == "agent_restart"
+
+
+def test_farm_events_stream_printer_and_print_changes(api: RunningApi) -> None:
+    import json as jsonlib
+    import threading
+
+    user = api.user()
+    printer_id, key = make_printer(api, "live")
+    seen: list[dict[str, Any]] = []
+    ready = threading.Event()
+
+    def listen() -> None:
+        with api.client.stream("GET", "/v1/farm/events", headers=user, timeout=20) as stream:
+            ready.set()
+            for line in stream.iter_lines():
+                if line.startswith("data: "):
+                    seen.append(jsonlib.loads(line[6:]))
+                    if any(e["kind"] == "print" and e["state"] == "assigned" for e in seen):
+                        return
+
+    thread = threading.Thread(target=listen, daemon=True)
+    thread.start()
+    assert ready.wait(10)
+    time.sleep(0.3)
+    hello(api, printer_id, key)
+    created = _create_print(api, user, seed_job(api, user))
+    thread.join(15)
+    kinds = [(e["kind"], e["object_id"], e["state"]) for e in seen]
+    assert ("print", created["id"], "queued") in kinds and ("print", created["id"], "assigned") in kinds
+    assert ("printer", printer_id, "printing") in kinds

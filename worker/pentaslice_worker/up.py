@@ -63,6 +63,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--data-dir", type=Path, default=None,
                    help="where jobs, artifacts, Redis data and logs live (default $XDG_DATA_HOME/pentaslice)")
     p.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
+    p.add_argument("--with-printer", action="store_true",
+                   help="also run a virtual five-axis printer (pentaslice-sim) and its printer agent")
     p.set_defaults(handler=run)
 
 
@@ -85,6 +87,7 @@ def run(args: argparse.Namespace) -> int:
             raise LaunchError(f"--workers must be at least 1, got {workers}", EXIT_INPUT)
         data_dir = check_data_dir(args.data_dir or default_data_dir(env))
         check_port(args.host, args.port)
+        stack.with_printer = bool(getattr(args, "with_printer", False))
         return stack.run(args.host, args.port, data_dir, workers, env)
     except LaunchError as exc:
         stack.stop()
@@ -143,6 +146,8 @@ class Stack:
         self.redis: EmbeddedRedis | None = None
         self.api: subprocess.Popen[bytes] | None = None
         self.worker: subprocess.Popen[bytes] | None = None
+        self.printer: list[subprocess.Popen[bytes]] = []
+        self.with_printer = False
         self.signals = 0
         self.crashes: deque[float] = deque()
         self.logs = Path()
@@ -193,9 +198,32 @@ class Stack:
             _say(f"admin token: saved in {data_dir / 'admin_token'}")
         _say(f"worker: {workers} process{'es' if workers > 1 else ''}")
         self._wait_ready(_url_host(host, probe=True), port)
+        if self.with_printer and self.signals == 0:
+            self._start_printer(url, data_dir, token, child_env)
         if self.signals == 0:
             _say(f"ready at {url} (Ctrl-C stops everything)")
         return child_env
+
+    def _start_printer(self, url: str, data_dir: Path, token: str, env: dict[str, str]) -> None:
+        """A virtual five-axis printer on a pty, registered once (kept in data_dir), and its agent."""
+        from pentaslice_worker.virtual_printer import (
+            VIRTUAL_PRINTER,
+            PrinterStartError,
+            agent_command,
+            ensure_printer,
+            start_sim,
+        )
+
+        try:
+            sim, pty_path = start_sim(self.logs / "sim-printer.log", env)
+            self.printer.append(sim)
+            printer_id, key = ensure_printer(url, token, data_dir / "virtual_printer.json")
+        except (PrinterStartError, OSError, ValueError, KeyError) as exc:
+            raise LaunchError(f"cannot start the virtual printer: {exc}") from None
+        agent_env = {**env, "PENTASLICE_AGENT_KEY": key}
+        self.printer.append(_spawn(agent_command(url, printer_id, pty_path, data_dir / "agent"), agent_env,
+                                   self.logs / "agent.log"))
+        _say(f"printer: {VIRTUAL_PRINTER} {printer_id} on {pty_path} (agent log {self.logs / 'agent.log'})")
 
     def _start_redis(self, data_dir: Path, env: dict[str, str]) -> str:
         from pentaslice_store import EmbeddedRedis, connect
@@ -276,6 +304,9 @@ class Stack:
         """Worker (warm shutdown), then API, then Redis; each child's process group is emptied."""
         if self.worker is not None or self.api is not None or self.redis is not None:
             _say("stopping: the worker (running stages finish; Ctrl-C again to cut short), the API, Redis")
+        for child in reversed(self.printer):
+            self._terminate(child, API_STOP_TIMEOUT_S)
+        self.printer = []
         if self.worker is not None:
             self._terminate(self.worker, WORKER_STOP_TIMEOUT_S)
             self.worker = None
