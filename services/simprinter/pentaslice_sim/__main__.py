@@ -1,0 +1,5 @@
+"""``python -m pentaslice_sim``: the same as ``pentaslice-sim``."""
+
+from pentaslice_sim.cli import main
+
+raise SystemExit(main())
