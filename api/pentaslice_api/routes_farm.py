@@ -346,6 +346,7 @@ async def _requeue(svc: Services, record: PrintRecord) -> Response:
                 "pending_commands": [],
                 "progress": None,
                 "started_at": None,
+                "last_seq": 0,  # the next lease's agent numbers its reports from 1 again
             }
         )
 
