@@ -249,3 +249,42 @@ def test_up_refuses_bad_input_with_one_line(case: str, tmp_path: Path) -> None:
                 "no workers": "--workers must be at least 1"}[case]
     assert re.search(expected, lines[0]), lines[0]
     assert not (data_dir / "redis").exists(), "nothing may start before the input is checked"
+
+
+def test_up_with_printer_prints_on_the_virtual_printer(launch: Callable[..., Launcher], models_dir: Path) -> None:
+    up = launch("--workers", "1", "--with-printer")
+    token = up.ready()
+    up.wait_for(r"printer: virtual five-axis printer (\w+) on /dev/", 30)
+    with httpx.Client(base_url=up.url, headers={"Authorization": f"Bearer {token}"}, timeout=30) as client:
+        deadline = time.monotonic() + 30
+        while not (printers := client.get("/v1/printers").json()) or printers[0]["state"] != "idle":
+            assert time.monotonic() < deadline, f"the virtual printer did not come online: {printers}"
+            time.sleep(0.2)
+        assert printers[0]["firmware"]["axis_count"] == 5
+        assert printers[0]["capabilities"]["kinematics"] == "xyzac-trt"
+        reply = client.post("/v1/jobs", files={"file": ("pi.stl", (models_dir / "pi_3mm.stl").read_bytes())},
+                            data={"printer": "five-axis-ac"})
+        assert reply.status_code == 201, reply.text
+        job_id = reply.json()["id"]
+        while (job := client.get(f"/v1/jobs/{job_id}").json())["status"] not in ("succeeded", "failed"):
+            assert time.monotonic() < deadline + JOB_TIMEOUT_S, job
+            time.sleep(0.2)
+        assert job["status"] == "succeeded", job
+        print_id = client.post("/v1/prints", json={"job_id": job_id}).json()["id"]
+        lines: list[int] = []
+        while len(set(lines)) < 3:  # the simulated printer runs in real time: watch it get going
+            record = client.get(f"/v1/prints/{print_id}").json()
+            assert record["state"] in ("queued", "assigned", "printing"), record
+            if record["progress"]:
+                lines.append(record["progress"]["line"])
+            assert time.monotonic() < deadline + JOB_TIMEOUT_S + 60, f"no progress: {record}"
+            time.sleep(0.3)
+        assert lines == sorted(lines)
+        assert client.post(f"/v1/prints/{print_id}/cancel").status_code == 202
+        while (record := client.get(f"/v1/prints/{print_id}").json())["state"] != "canceled":
+            assert time.monotonic() < deadline + JOB_TIMEOUT_S + 90, record
+            time.sleep(0.2)
+    up.remember_family()
+    up.proc.send_signal(signal.SIGTERM)
+    assert up.proc.wait(timeout=STOP_TIMEOUT_S) == 0, up.output()
+    assert strays(up) == []
