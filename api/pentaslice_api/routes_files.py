@@ -21,14 +21,29 @@ from pentaslice_store.artifacts import ArtifactStore
 
 router = APIRouter(prefix="/v1", tags=["jobs"])
 
-MEDIA_TYPES = {"gcode": "text/x-gcode", "report.json": "application/json"}
-SUFFIXES = {"gcode": ".gcode", "report.json": ".report.json"}
+MEDIA_TYPES = {
+    "gcode": "text/x-gcode",
+    "report.json": "application/json",
+    "preview.json": "application/json",
+    "model.stl": "model/stl",
+}
+SUFFIXES = {
+    "gcode": ".gcode",
+    "report.json": ".report.json",
+    "preview.json": ".preview.json",
+    "model.stl": ".model.stl",
+}
 DOWNLOAD_CHUNK = 1 << 20
 _BYTES: dict[str, Any] = {"schema": {"type": "string", "format": "binary"}}
 DOWNLOAD_RESPONSES: dict[int | str, dict[str, Any]] = {
     200: {
         "description": "The artifact.",
-        "content": {"application/octet-stream": _BYTES, "text/x-gcode": _BYTES, "application/json": _BYTES},
+        "content": {
+            "application/octet-stream": _BYTES,
+            "text/x-gcode": _BYTES,
+            "application/json": _BYTES,
+            "model/stl": _BYTES,
+        },
     },
     206: {"description": "The byte range asked for (Content-Range).", "content": {"application/octet-stream": _BYTES}},
     304: {"description": "Not modified (If-None-Match matched the ETag)."},
@@ -96,7 +111,7 @@ def _size(store: ArtifactStore, key: str) -> int:
     "/jobs/{job_id}/artifacts/{name}",
     response_class=StreamingResponse,
     responses=problems(*AUTH, 404, 416, extra=DOWNLOAD_RESPONSES),
-    summary="Download an artifact: gcode, report.json, layers, toolpaths, model (Range requests supported)",
+    summary="Download an artifact: gcode, report.json, layers, toolpaths, model, model.stl, preview.json (ranges)",
 )
 async def artifact(
     job_id: str,

@@ -96,6 +96,9 @@ def test_live_api_conforms_to_its_openapi_spec(
     # job stays for the other operations (the generated-ids run covers DELETE).
     config.write_text(f'[parameters]\n"path.job_id" = "{finished_job}"\n' if ids == "a real job" else "")
     exclude = ["--exclude-method", "DELETE"] if ids == "a real job" else []
+    # The farm's event stream never ends by design (a dashboard keeps it open): every example would
+    # wait out the request timeout. tests/api/test_farm.py reads it instead.
+    exclude += ["--exclude-path", "/v1/farm/events"]
     cmd = [str(BIN / "schemathesis"), "--config-file", str(config), "run", f"{url}/openapi.json",
            "--checks", "not_a_server_error,response_schema_conformance",
            "--max-examples", str(EXAMPLES_PER_OPERATION), "--header", f"Authorization: Bearer {token}",

@@ -42,12 +42,16 @@ def task_name(stage: str) -> str:
 
 
 # Artifacts a client may download: public name -> the stage output key it is stored under.
+# preview.json (the G-code's layer index: byte spans, heights, components, table angles) and model.stl
+# (the placed model, attribute word = five-axis component + 1) are what the browser's 3D preview loads.
 PUBLIC_ARTIFACTS: dict[str, str] = {
     "gcode": "gcode",
     "report.json": "report",
     "layers": "layers",
     "toolpaths": "toolpaths",
     "model": "model",
+    "preview.json": "preview",
+    "model.stl": "preview_mesh",
 }
 
 

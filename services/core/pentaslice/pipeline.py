@@ -17,11 +17,13 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from pentaslice import __version__, artifacts, artifacts_fiveaxis, report
+from pentaslice.exports import preview
 from pentaslice.fiveaxis.collision import check_collisions
 from pentaslice.fiveaxis.frames import moved_like
 from pentaslice.geometry.tolerance import DEFAULT_TOLERANCE, Tolerance
 from pentaslice.layers import LayerStack
 from pentaslice.stages.gcode import GcodeProgram, write_gcode
+from pentaslice.stages.gcode.templates import render_template, template_values
 from pentaslice.stages.load import LoadedModel, ModelSource, load_parts
 from pentaslice.stages.orient import orient_parts
 from pentaslice.stages.paths import plan_paths
@@ -70,7 +72,12 @@ def _orient(job: Job, values: Mapping[str, Any], progress: Progress | None) -> d
         first_layer_mm=s.slice.first_layer_height_mm,
         supported=s.support.mode != "none",
     )
-    return {"model": oriented.model, "orientation": list(oriented.orientation)}
+    model = oriented.model
+    return {
+        "model": model,
+        "orientation": list(oriented.orientation),
+        "preview_mesh": preview.planar_preview_mesh(model.mesh),
+    }
 
 
 def _support(job: Job, values: Mapping[str, Any], progress: Progress | None) -> dict[str, Any]:
@@ -91,16 +98,29 @@ def _gcode(job: Job, values: Mapping[str, Any], progress: Progress | None) -> di
     header = settings_header(job.settings, job.profile)
     program = write_gcode(values["toolpaths"], job.settings.gcode, job.profile, header, progress)
     support_mm = report.support_filament_mm(values["toolpaths"], job.settings, job.profile)
-    return {"gcode": program, "estimate": report.estimate_dict(program, support_mm)}
+    return {
+        "gcode": program,
+        "estimate": report.estimate_dict(program, support_mm),
+        "preview": _preview(job, program, values["toolpaths"], "planar"),
+    }
+
+
+def _preview(
+    job: Job, program: GcodeProgram, toolpaths: Toolpaths, mode: str, components: Sequence[preview.ComponentPiece] = ()
+) -> dict[str, Any]:
+    """The preview index of ``program`` (``components``: the five-axis component tree's components)."""
+    values = template_values(job.settings.gcode, job.profile, len(toolpaths.layers))
+    end_lines = render_template(job.profile.end_gcode, values, "the printer profile's end_gcode")
+    return preview.gcode_preview(program.text.encode(), toolpaths, mode, end_lines, program.poses, components)
 
 
 PLANAR_STAGES: tuple[Stage, ...] = (
     Stage("ingest", ("sources",), ("parts",), _ingest),
-    Stage("orient", ("parts",), ("model", "orientation"), _orient),
+    Stage("orient", ("parts",), ("model", "orientation", "preview_mesh"), _orient),
     Stage("support", ("model",), ("supports",), _support),
     Stage("slice", ("model", "supports"), ("layers",), _slice),
     Stage("path", ("layers",), ("toolpaths",), _path),
-    Stage("gcode", ("toolpaths",), ("gcode", "estimate"), _gcode),
+    Stage("gcode", ("toolpaths",), ("gcode", "estimate", "preview"), _gcode),
 )
 
 
@@ -133,7 +153,8 @@ def _segment(job: Job, values: Mapping[str, Any], progress: Progress | None) -> 
     tilt = job.profile.table.a_max_deg if job.profile.table is not None else 0.0
     model = values["model"]
     name = model.parts[0].name if model.parts else "the part"
-    return {"components": segment_branches(model.mesh, job.settings.fiveaxis, tilt, model.cloud, name)}
+    seg = segment_branches(model.mesh, job.settings.fiveaxis, tilt, model.cloud, name)
+    return {"components": seg, "preview_mesh": preview.component_preview_mesh(seg.tree.components)}
 
 
 def _slice_components(job: Job, values: Mapping[str, Any], progress: Progress | None) -> dict[str, Any]:
@@ -171,6 +192,7 @@ def _gcode_fiveaxis(job: Job, values: Mapping[str, Any], progress: Progress | No
         "poses": [
             {"component": p.component, "a_deg": round(p.a_deg, 4), "c_deg": round(p.c_deg, 4)} for p in program.poses
         ],
+        "preview": _preview(job, program, values["toolpaths"], "five-axis", values["components"].tree.components),
     }
 
 
@@ -194,10 +216,15 @@ def _baseline(job: Job, values: Mapping[str, Any], progress: Progress | None) ->
 FIVE_AXIS_STAGES: tuple[Stage, ...] = (
     Stage("ingest", ("sources",), ("parts",), _ingest),
     Stage("place", ("parts",), ("model", "orientation"), _place),
-    Stage("segment", ("model",), ("components",), _segment),
+    Stage("segment", ("model",), ("components", "preview_mesh"), _segment),
     Stage("slice", ("model", "components"), ("slices",), _slice_components),
     Stage("path", ("slices",), ("toolpaths",), _path_components),
-    Stage("gcode", ("toolpaths",), ("gcode", "estimate", "collisions", "poses"), _gcode_fiveaxis),
+    Stage(
+        "gcode",
+        ("toolpaths", "components"),
+        ("gcode", "estimate", "collisions", "poses", "preview"),
+        _gcode_fiveaxis,
+    ),
     Stage("baseline", ("model",), ("baseline",), _baseline),
 )
 MODES: dict[str, tuple[Stage, ...]] = {"planar": PLANAR_STAGES, "five-axis": FIVE_AXIS_STAGES}
@@ -319,6 +346,8 @@ _ENCODE: dict[str, Callable[[Any], bytes]] = {
     "collisions": _encode_json,
     "poses": _encode_json,
     "baseline": _encode_json,
+    "preview": preview.encode_preview,
+    "preview_mesh": preview.encode_stl,
 }
 _DECODE: dict[str, Callable[[bytes], Any]] = {
     "parts": artifacts.decode_parts,

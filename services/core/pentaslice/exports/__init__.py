@@ -1,6 +1,7 @@
-"""Layer-stack exports for other machines and viewers: SVG, Common Layer Interface, PNG masks.
+"""Exports for other machines and viewers: layer stacks as SVG, Common Layer Interface, PNG masks;
+and the browser preview's data (``preview``: a layer index into the G-code, the model as STL).
 
-Each exporter is a pure function from a ``LayerStack`` to the bytes of one file.
+Each exporter is a pure function from stage values to the bytes of one file.
 """
 
 from pentaslice.exports.cli_format import layers_to_cli
