@@ -14,6 +14,7 @@ from pentaslice_api import routes_admin, routes_agent, routes_farm, routes_files
 from pentaslice_api.config import ApiConfig
 from pentaslice_api.openapi import install_openapi
 from pentaslice_api.problems import install_problem_handlers
+from pentaslice_api.routes_web import install_web
 from pentaslice_api.state import Services
 from pentaslice_store.tokens import ADMIN_TOKEN_FILE, ensure_admin
 
@@ -62,5 +63,6 @@ def create_app(config: ApiConfig | None = None) -> FastAPI:
     install_problem_handlers(app)
     for module in (routes_jobs, routes_files, routes_farm, routes_agent, routes_admin, routes_ops):
         app.include_router(module.router)
+    install_web(app, config)
     install_openapi(app)
     return app

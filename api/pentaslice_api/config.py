@@ -8,6 +8,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 DEFAULT_MAX_UPLOAD_BYTES = 256 * 1024 * 1024
+DEFAULT_WEB_VENDOR = Path(__file__).resolve().parent.parent / "node_modules"
+"""Where ``npm ci --prefix api`` puts three.js in a source checkout: ``api/node_modules``, next to the package."""
 
 
 class ConfigError(ValueError):
@@ -42,6 +44,8 @@ class ApiConfig:
     """A printer whose agent has not called for this long shows as offline and gets no work."""
     farm_tick_s: float = 1.0
     """How often each API process looks for expired leases and unmatched prints."""
+    web_vendor_dir: Path = DEFAULT_WEB_VENDOR
+    """A node_modules folder holding ``three``: the browser frontend's only dependency (PENTASLICE_WEB_VENDOR)."""
 
     @classmethod
     def from_env(cls, env: Mapping[str, str] | None = None) -> ApiConfig:
@@ -52,6 +56,7 @@ class ApiConfig:
             raise ConfigError("PENTASLICE_REDIS_URL is not set: give the Redis URL (redis://host:6379/0 or unix:///path)")
         data_dir = Path(env.get("PENTASLICE_DATA_DIR") or default_data_dir(env)).expanduser()
         artifacts_url = env.get("PENTASLICE_ARTIFACTS") or str(data_dir / "artifacts")
+        vendor = env.get("PENTASLICE_WEB_VENDOR", "").strip()
         return cls(
             redis_url=redis_url,
             data_dir=data_dir,
@@ -61,6 +66,7 @@ class ApiConfig:
             lease_s=_positive_seconds(env, "PENTASLICE_LEASE_S", cls.lease_s),
             printer_online_s=_positive_seconds(env, "PENTASLICE_PRINTER_ONLINE_S", cls.printer_online_s),
             farm_tick_s=_positive_seconds(env, "PENTASLICE_FARM_TICK_S", cls.farm_tick_s),
+            web_vendor_dir=Path(vendor).expanduser() if vendor else DEFAULT_WEB_VENDOR,
         )
 
 
