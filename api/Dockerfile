@@ -29,9 +29,6 @@ RUN --mount=type=bind,from=build,source=/wheels,target=/wheels \
 COPY --from=web /web/node_modules/three/package.json /web/node_modules/three/LICENSE /opt/pentaslice/web-vendor/three/
 COPY --from=web /web/node_modules/three/build /opt/pentaslice/web-vendor/three/build
 COPY --from=web /web/node_modules/three/examples/jsm /opt/pentaslice/web-vendor/three/examples/jsm
-# The page's own files, next to the installed package (the wheel carries only the package-data that
-# api/pyproject.toml lists; once it lists web/, this line only rewrites the same files).
-COPY api/pentaslice_api/web /usr/local/lib/python3.11/site-packages/pentaslice_api/web
 # The same uid as the worker image, so both may write the shared /data volume.
 RUN useradd --system --uid 10001 --no-create-home --home-dir /data --shell /usr/sbin/nologin pentaslice \
     && mkdir -p /data/artifacts && chown -R pentaslice:pentaslice /data
