@@ -5,13 +5,13 @@ import os
 import signal
 import subprocess
 import sys
-import time
 import uuid
 from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 
 import pytest
 import redis
+from livekit import wait_until
 
 from pentaslice_contracts.jobs import QUEUE
 from pentaslice_store import EmbeddedRedis, RedisNotFound, connect, find_redis_server
@@ -29,18 +29,6 @@ def models_dir() -> Path:
 
 
 # --- services: a real Redis and real Celery worker processes (store + worker helper) ----------------
-
-
-def wait_until(condition: Callable[[], object], timeout_s: float, what: str, interval_s: float = 0.02) -> object:
-    """Poll ``condition`` until it returns something truthy; AssertionError naming ``what`` after the timeout."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = condition()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(interval_s)
 
 
 def _live_processes() -> Iterator[tuple[int, list[str]]]:

@@ -107,12 +107,13 @@ class Farm:
                 event.set()
         for task in self._tasks:
             task.cancel()
-        for task in self._tasks:
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await task
+        # A Redis client may turn a cancellation inside a read into a connection error; the loops see
+        # ``closing`` and end, and a task that still lingers is not waited for past this bound.
+        if self._tasks:
+            await asyncio.wait(self._tasks, timeout=2.0)
 
     async def _listen(self) -> None:
-        while True:
+        while not self.closing:
             try:
                 pubsub = self.store.redis.pubsub()
                 await pubsub.subscribe(WAKE_CHANNEL)
@@ -122,6 +123,8 @@ class Farm:
             except asyncio.CancelledError:
                 raise
             except Exception:  # Redis away: the tick still runs passes; listen again shortly
+                if self.closing:
+                    return
                 log.warning("farm wake channel lost; reconnecting", exc_info=True)
                 # Waiters re-check on their own timeout, so a wake missed now costs at most one tick.
                 for group in list(self._waiters.values()):
@@ -130,13 +133,15 @@ class Farm:
                 await asyncio.sleep(1.0)
 
     async def _tick(self) -> None:
-        while True:
+        while not self.closing:
             await asyncio.sleep(self.times.tick_s)
             try:
                 await self.run_pass()
             except asyncio.CancelledError:
                 raise
             except Exception:
+                if self.closing:
+                    return
                 log.warning("farm scheduling pass failed; the next tick tries again", exc_info=True)
 
     # the pass ----------------------------------------------------------------------------------

@@ -198,10 +198,13 @@ async def assignment(
                 await asyncio.wait_for(woken.wait(), timeout=min(left, 5.0))
 
 
-async def _leased_print(svc: Services, printer_id: str, print_id: str) -> PrintRecord:
+async def _leased_print(svc: Services, printer_id: str, print_id: str, lease_id: str | None = None) -> PrintRecord:
+    """The print when this printer holds it (and, given ``lease_id``, still under that lease); else 404 or 409."""
     record = await svc.farm.store.get_print(print_id)
     if record is None or record.printer_id != printer_id:
         raise ProblemError(404, f"print {print_id!r} is not leased to this printer", kind="print-not-found")
+    if lease_id is not None and _stale_lease(record, lease_id):
+        raise ProblemError(409, "this lease is no longer the print's (it was requeued or canceled)", kind="lease-lost")
     return record
 
 
@@ -264,9 +267,7 @@ def _take_reports(record: PrintRecord, reports: list[ProgressReport], lease_s: f
 async def reports(printer_id: str, print_id: str, body: ReportBatch, request: Request) -> Response:
     svc = services(request)
     await agent_printer(request, printer_id)
-    record = await _leased_print(svc, printer_id, print_id)
-    if _stale_lease(record, body.lease_id):
-        raise ProblemError(409, "this lease is no longer the print's (it was requeued or canceled)", kind="lease-lost")
+    record = await _leased_print(svc, printer_id, print_id, body.lease_id)
     ordered = sorted(body.reports, key=lambda r: r.seq)
     taken_commands: list[AgentCommand] = []
 
@@ -324,9 +325,7 @@ async def _printer_follows(svc: Services, printer_id: str, record: PrintRecord) 
 async def outcome(printer_id: str, print_id: str, body: PrintOutcome, request: Request) -> Response:
     svc = services(request)
     await agent_printer(request, printer_id)
-    record = await _leased_print(svc, printer_id, print_id)
-    if _stale_lease(record, body.lease_id):
-        raise ProblemError(409, "this lease is no longer the print's (it was requeued or canceled)", kind="lease-lost")
+    record = await _leased_print(svc, printer_id, print_id, body.lease_id)
     final = PrintState(body.state)
     now = utcnow()
 

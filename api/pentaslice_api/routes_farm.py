@@ -60,6 +60,17 @@ async def _printer(svc: Services, printer_id: str) -> PrinterRecord:
     return printer
 
 
+async def _idle_printer(svc: Services, printer_id: str) -> PrinterRecord:
+    """The printer when no print holds it; 404 when missing, 409 while a print is assigned, printing or paused."""
+    printer = await _printer(svc, printer_id)
+    current = await svc.farm.store.get_print(printer.current_print) if printer.current_print else None
+    if current is not None and current.state.active:
+        raise ProblemError(
+            409, f"the printer is {current.state.value} print {current.id}; cancel it first", kind="printer-busy"
+        )
+    return printer
+
+
 def _invalid(field: str, message: str) -> ProblemError:
     return ProblemError(422, message, kind="invalid-request", errors=[FieldProblem(field=field, message=message)])
 
@@ -108,12 +119,7 @@ async def get_printer(printer_id: str, request: Request, caller: Caller) -> Prin
 )
 async def clear_printer(printer_id: str, request: Request, caller: Caller) -> PrinterView:
     svc = services(request)
-    printer = await _printer(svc, printer_id)
-    current = await svc.farm.store.get_print(printer.current_print) if printer.current_print else None
-    if current is not None and current.state.active:
-        raise ProblemError(
-            409, f"the printer is {current.state.value} print {current.id}; cancel it first", kind="printer-busy"
-        )
+    printer = await _idle_printer(svc, printer_id)
 
     def cleared(p: PrinterRecord) -> PrinterRecord | None:
         if p.current_print != printer.current_print:
@@ -136,10 +142,7 @@ async def clear_printer(printer_id: str, request: Request, caller: Caller) -> Pr
 )
 async def delete_printer(printer_id: str, request: Request, admin: Admin) -> Response:
     svc = services(request)
-    printer = await _printer(svc, printer_id)
-    current = await svc.farm.store.get_print(printer.current_print) if printer.current_print else None
-    if current is not None and current.state.active:
-        raise ProblemError(409, f"the printer holds print {current.id}; cancel it first", kind="printer-busy")
+    await _idle_printer(svc, printer_id)
     await svc.farm.store.delete_printer(printer_id)
     return Response(status_code=204)
 

@@ -15,7 +15,6 @@ import contextlib
 import os
 import re
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -28,6 +27,7 @@ from typing import Any
 import httpx
 import pytest
 import redis
+from livekit import free_port, wait_until
 
 from pentaslice_contracts.jobs import JobRecord, JobStatus
 from pentaslice_sim.testing import SimProcess, spawn_sim
@@ -40,23 +40,6 @@ ADMIN = {"Authorization": f"Bearer {ADMIN_TOKEN}"}
 BIN = Path(sys.executable).parent
 SIM_FLAGS = ("--axes", "3", "--time-scale", "0.1")  # about 11 ms a line: a 900-line print lasts ~10 s
 AGENT_FLAGS = ("--kinematics", "xyz", "--build-volume", "200,200,200", "--nozzle", "0.4", "--material", "PLA")
-
-
-def wait_until(condition: Callable[[], Any], timeout_s: float, what: str, interval_s: float = 0.05) -> Any:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = condition()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(interval_s)
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
 
 
 def write_gcode(path: Path, moves: int, layers: int = 10) -> list[str]:

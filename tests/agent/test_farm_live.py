@@ -7,7 +7,8 @@ import contextlib
 import uuid
 from pathlib import Path
 
-from test_daemon_live import Farm, wait_until, write_gcode
+from livekit import wait_until
+from test_daemon_live import Farm, write_gcode
 
 from pentaslice_contracts.jobs import JobRecord, JobStatus
 from pentaslice_sim.testing import spawn_sim

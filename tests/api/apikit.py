@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import asyncio
+import io
 import socket
 import struct
+import sys
 import threading
 import time
+import traceback
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -50,7 +54,24 @@ class ServerThread:
         self.server.should_exit = True
         self.thread.join(timeout_s)
         self.sock.close()
-        assert not self.thread.is_alive(), "the API server did not stop"
+        if self.thread.is_alive():
+            raise AssertionError(f"the API server did not stop; what it was doing:\n{_stacks(self.thread)}")
+
+
+def _stacks(thread: threading.Thread) -> str:
+    """The thread's stack and those of the asyncio tasks of the loop it runs: what a hung server waits on."""
+    frame = sys._current_frames().get(thread.ident or 0)
+    text = "".join(traceback.format_stack(frame)) if frame is not None else ""
+    while frame is not None:
+        loop = getattr(frame.f_locals.get("self"), "_loop", None)
+        if loop is not None and hasattr(loop, "run_until_complete"):
+            for task in asyncio.all_tasks(loop):
+                out = io.StringIO()
+                task.print_stack(file=out)
+                text += out.getvalue()
+            break
+        frame = frame.f_back
+    return text
 
 
 @dataclass

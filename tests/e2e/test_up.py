@@ -20,6 +20,7 @@ from pathlib import Path
 import httpx
 import psutil
 import pytest
+from livekit import free_port
 
 from pentaslice.gcode_reader import read_gcode
 
@@ -36,12 +37,6 @@ def up_command() -> list[str]:
     if probe.returncode == 0:
         return [str(cli), "up"]
     return [sys.executable, "-m", "pentaslice_worker.up"]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class Launcher:

@@ -12,18 +12,17 @@ import io
 import os
 import re
 import signal
-import socket
 import subprocess
 import sys
-import time
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import httpx
 import numpy as np
+from livekit import free_port, wait_until
 from PIL import Image
 from playwright.sync_api import ConsoleMessage, Page
 
@@ -45,23 +44,6 @@ MODELS = Path(__file__).resolve().parents[2].parent / "shared" / "models"
 ADMIN_TOKEN = "ps_web-test-admin"
 ADMIN = {"Authorization": f"Bearer {ADMIN_TOKEN}"}
 JOB_TIMEOUT_S = 180.0
-
-
-def wait_until(condition: Callable[[], Any], timeout_s: float, what: str, interval_s: float = 0.05) -> Any:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = condition()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(interval_s)
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
 
 
 class Process:
