@@ -74,7 +74,6 @@ class PrintRun:
         self._lock = threading.Lock()
         self._streaming = False
         self._cancel = threading.Event()
-        self._paused = False
         self.done = threading.Event()
         self.result = RunResult("failed", Reason(kind="agent_error", detail="the print thread did not finish"))
         self._thread = threading.Thread(target=self._main, name=f"print-{assignment.print_id}", daemon=True)
@@ -87,7 +86,10 @@ class PrintRun:
 
     @property
     def paused(self) -> bool:
-        return self._paused
+        """As the streamer has it: a pause from the API or from the printer's own panel, until the resume."""
+        with self._lock:
+            streaming = self._streaming
+        return streaming and self._printer.print_state == "paused"
 
     @property
     def canceling(self) -> bool:
@@ -106,8 +108,6 @@ class PrintRun:
                 self._cancel.set()
             if self.done.is_set() or not (self._streaming or command is AgentCommand.EMERGENCY_STOP):
                 return
-            if command in (AgentCommand.PAUSE, AgentCommand.RESUME):
-                self._paused = command is AgentCommand.PAUSE
         log.info("print %s: %s", self.assignment.print_id, command.value)
         if not self._printer.command(command) and command is not AgentCommand.EMERGENCY_STOP:
             with self._lock:

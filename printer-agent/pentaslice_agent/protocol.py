@@ -13,7 +13,10 @@ line, so one ok is swallowed per Resend. With a window, the lines behind R are r
 (``Resend: R`` again) or silently dropped by the receive flush that comes with every refusal:
 their duplicate Resends are counted and not obeyed, and R goes again only once they had time to
 reach the firmware (two round trips after the newest was sent, ``settle_s`` at most), or the
-flush of a late one would take R with it. More than ``max_attempts`` asks for one line fail.
+flush of a late one would take R with it. One that comes later still is told by its error: a
+line-number refusal asking for R again can only be of a line sent before the rewind (after it,
+only R is on the wire), so it is not obeyed either; a garbled copy of R says "checksum". More
+than ``max_attempts`` asks for one line fail.
 
 A missing ``ok`` (``ok_timeout_s``; ``busy:`` keep-alives restart the clock, and so do temperature
 reports while M109/M190/M191 wait; other reports do not) is recovered by sending the newest line
@@ -363,6 +366,11 @@ class HostProtocol:
             if not rec.dead_answers and rec.hold_until is not None:
                 rec.hold_until = None  # all of them answered: the receive buffer stays ours now
                 self._transmit(now)
+            return events
+        if rec.rewound_to == wanted and rec.last_error is not None and _about_line_number(rec.last_error):
+            # Only a line numbered after the rewound one can be refused this way, and after a rewind
+            # nothing newer goes out until it is acknowledged: a line of the old window, refused late.
+            rec.last_error = None
             return events
         return events + self._again(self._unacked[0], response, now)
 

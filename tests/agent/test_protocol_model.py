@@ -10,7 +10,7 @@ exactly once and in order, and the host never acknowledges a line the firmware h
 import random
 from collections import deque
 
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from pentaslice_agent.protocol import HostProtocol, ProtocolConfig
@@ -155,6 +155,7 @@ def test_one_slow_line_does_not_leave_two_lines_on_the_wire(seed: int) -> None:
 
 
 @given(seed=st.integers(0, 2**32 - 1))
+@example(seed=7376248)  # a refusal of line 11 came after line 10 had gone again: it was obeyed once
 @settings(max_examples=50, deadline=None)
 def test_a_garbled_line_in_a_window_goes_again_once(seed: int) -> None:
     """The lines behind a garbled one are refused in their turn; their Resends must not send it again."""
@@ -166,8 +167,8 @@ def test_a_garbled_line_in_a_window_goes_again_once(seed: int) -> None:
     def garble_line_10(data: bytes) -> None:
         if b"N10 " in data and firmware.garble == 0.0 and not hasattr(firmware, "done"):
             firmware.done = True  # type: ignore[attr-defined]
+            original(data[: data.index(b"N10 ")])  # lines before 10 in the same write arrive intact
             firmware.garble = 1.0
-            original(data[: data.index(b"N10 ")])
             original(data[data.index(b"N10 ") : data.index(b"\n", data.index(b"N10 ")) + 1])
             firmware.garble = 0.0
             original(data[data.index(b"\n", data.index(b"N10 ")) + 1 :])
