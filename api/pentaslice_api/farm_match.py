@@ -86,34 +86,21 @@ def match(
     while waiting and free:
         top = waiting[0].priority
         same_priority = [p for p in waiting if p.priority == top]
-        # Fairness: among this priority, the first print of the owner with the fewest prints out.
-        owners_first: dict[str, PrintRecord] = {}
+        firsts: dict[str, PrintRecord] = {}
         for p in same_priority:
-            owners_first.setdefault(p.owner, p)
-        placed = False
-        for candidate in sorted(owners_first.values(), key=lambda p: (on_printers[p.owner], p.created_at, p.id)):
-            printer = next((pr for pr in free if fits(candidate, pr)), None)
-            if printer is None:
-                continue
-            matches.append(Match(candidate.id, printer.id))
-            free.remove(printer)
-            waiting.remove(candidate)
-            on_printers[candidate.owner] += 1
-            placed = True
-            break
-        if not placed:
-            # No owner's first print fits a free printer: later prints of those owners may still fit.
-            rest = [p for p in same_priority if p not in owners_first.values()]
-            placed_rest = False
-            for candidate in rest:
-                printer = next((pr for pr in free if fits(candidate, pr)), None)
-                if printer is not None:
-                    matches.append(Match(candidate.id, printer.id))
-                    free.remove(printer)
-                    waiting.remove(candidate)
-                    on_printers[candidate.owner] += 1
-                    placed_rest = True
-                    break
-            if not placed_rest:
-                waiting = [p for p in waiting if p.priority != top]
+            firsts.setdefault(p.owner, p)
+        # Fairness first: each owner's oldest print, the owner with the fewest prints out first; then
+        # the later prints of those owners, oldest first, in case only they fit a free printer.
+        fair = sorted(firsts.values(), key=lambda p: (on_printers[p.owner], p.created_at, p.id))
+        first_ids = {p.id for p in fair}
+        candidates = fair + [p for p in same_priority if p.id not in first_ids]
+        pair = next(((c, printer) for c in candidates for printer in free if fits(c, printer)), None)
+        if pair is None:
+            waiting = [p for p in waiting if p.priority != top]  # nothing of this priority fits now
+            continue
+        candidate, printer = pair
+        matches.append(Match(candidate.id, printer.id))
+        free.remove(printer)
+        waiting.remove(candidate)
+        on_printers[candidate.owner] += 1
     return matches
