@@ -14,8 +14,6 @@ from __future__ import annotations
 import contextlib
 import os
 import re
-import signal
-import subprocess
 import sys
 import time
 import uuid
@@ -27,7 +25,7 @@ from typing import Any
 import httpx
 import pytest
 import redis
-from livekit import free_port, wait_until
+from livekit import Process, free_port, wait_until
 
 from pentaslice_contracts.jobs import JobRecord, JobStatus
 from pentaslice_sim.testing import SimProcess, spawn_sim
@@ -61,37 +59,6 @@ def executed_file_lines(sim: SimProcess, sendable: list[str]) -> list[str]:
     """The file's lines among the printer's executed ones, in order (the agent's own lines dropped)."""
     wanted = set(sendable)
     return [text for _, text in sim.trace() if text in wanted]
-
-
-class Process:
-    """A subprocess in its own process group, its output in a log file."""
-
-    def __init__(self, argv: list[str], env: dict[str, str], log_path: Path) -> None:
-        self.log_path = log_path
-        with log_path.open("ab") as log:
-            self.process = subprocess.Popen(argv, env=env, stdin=subprocess.DEVNULL, stdout=log,
-                                            stderr=subprocess.STDOUT, start_new_session=True)  # fmt: skip
-
-    def log(self) -> str:
-        return self.log_path.read_text(errors="replace")
-
-    def alive(self) -> bool:
-        return self.process.poll() is None
-
-    def kill(self) -> None:
-        """SIGKILL, like a power cut of the host or the OOM killer."""
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(self.process.pid, signal.SIGKILL)
-        self.process.wait(10)
-
-    def stop(self, timeout_s: float = 10.0) -> int | None:
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGTERM)
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                self.process.wait(timeout_s)
-        if self.process.poll() is None:
-            self.kill()
-        return self.process.returncode
 
 
 @dataclass

@@ -7,8 +7,14 @@ from typing import Any
 
 from apikit import ADMIN, RunningApi, StartApi
 from farmkit import finish, hello, make_printer, poll, report, seed_job
+from livekit import wait_until
 
 from pentaslice_contracts.farm import AgentPaths
+
+
+def _state(api: RunningApi, user: dict[str, str], print_id: str) -> str:
+    state: str = api.client.get(f"/v1/prints/{print_id}", headers=user).json()["state"]
+    return state
 
 
 def _create_print(api: RunningApi, user: dict[str, str], job_id: str, **body: Any) -> dict[str, Any]:
@@ -178,10 +184,7 @@ def test_expired_lease_interrupts_and_a_late_agent_revives_it(start_api: StartAp
     assignment = poll(api, printer_id, key, wait=5)
     assert assignment is not None
     assert report(api, printer_id, key, assignment, [1]).status_code == 200
-    deadline = time.monotonic() + 10
-    while api.client.get(f"/v1/prints/{created['id']}", headers=user).json()["state"] != "interrupted":
-        assert time.monotonic() < deadline, "the lease did not expire"
-        time.sleep(0.1)
+    wait_until(lambda: _state(api, user, created["id"]) == "interrupted", 10, "the lease to expire", 0.1)
     shown = api.client.get(f"/v1/prints/{created['id']}", headers=user).json()
     assert shown["reason"]["kind"] == "lease_expired" and shown["checkpoint"]["line"] == 11
     assert api.client.get(f"/v1/printers/{printer_id}", headers=user).json()["state"] == "interrupted"
@@ -199,10 +202,7 @@ def test_requeue_is_a_users_action_and_needs_a_cleared_bed(start_api: StartApi) 
     created = _create_print(api, user, seed_job(api, user))
     first = poll(api, printer_id, key, wait=5)
     assert first is not None
-    deadline = time.monotonic() + 10
-    while api.client.get(f"/v1/prints/{created['id']}", headers=user).json()["state"] != "interrupted":
-        assert time.monotonic() < deadline
-        time.sleep(0.1)
+    wait_until(lambda: _state(api, user, created["id"]) == "interrupted", 10, "the lease to expire", 0.1)
     assert api.client.post(f"/v1/prints/{created['id']}/requeue", headers=user).status_code == 202
     assert api.client.get(f"/v1/printers/{printer_id}", headers=user).json()["state"] == "needs_bed_clear"
     assert report(api, printer_id, key, first, [1]).status_code == 409  # the old lease is gone

@@ -12,9 +12,9 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from livekit import wait_until
+from livekit import Process, wait_until
 from playwright.sync_api import Page, expect
-from webkit import ADMIN_TOKEN, MODELS, Process, Stack, running_stack, shoot, sign_in
+from webkit import ADMIN_TOKEN, MODELS, Stack, running_stack, shoot, sign_in
 
 from pentaslice_sim.testing import spawn_sim
 from pentaslice_worker.virtual_printer import VIRTUAL_PRINTER, agent_command, ensure_printer

@@ -11,8 +11,6 @@ import contextlib
 import io
 import os
 import re
-import signal
-import subprocess
 import sys
 import uuid
 from collections.abc import Iterator
@@ -22,7 +20,7 @@ from typing import Any
 
 import httpx
 import numpy as np
-from livekit import free_port, wait_until
+from livekit import Process, free_port, wait_until
 from PIL import Image
 from playwright.sync_api import ConsoleMessage, Page
 
@@ -44,32 +42,6 @@ MODELS = Path(__file__).resolve().parents[2].parent / "shared" / "models"
 ADMIN_TOKEN = "ps_web-test-admin"
 ADMIN = {"Authorization": f"Bearer {ADMIN_TOKEN}"}
 JOB_TIMEOUT_S = 180.0
-
-
-class Process:
-    """A subprocess in its own process group, its output in a log file."""
-
-    def __init__(self, argv: list[str], env: dict[str, str], log_path: Path) -> None:
-        self.log_path = log_path
-        with log_path.open("ab") as log:
-            self.process = subprocess.Popen(argv, env=env, stdin=subprocess.DEVNULL, stdout=log,
-                                            stderr=subprocess.STDOUT, start_new_session=True)  # fmt: skip
-
-    def log(self) -> str:
-        return self.log_path.read_text(errors="replace")
-
-    def alive(self) -> bool:
-        return self.process.poll() is None
-
-    def stop(self, timeout_s: float = 10.0) -> None:
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGTERM)
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                self.process.wait(timeout_s)
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(self.process.pid, signal.SIGKILL)  # the group this helper created (start_new_session)
-        if self.process.poll() is None:
-            self.process.wait(10)
 
 
 @dataclass
