@@ -222,6 +222,8 @@ def summarize(per_run: dict[str, Any]) -> dict[str, dict[str, Any]]:
         without_fil = none.get("filament_mm") if none and base else None
         rows[row] = {
             "wall_s": _median(sup.get("wall_s")),
+            "cpu_s": _median(sup.get("cpu_s")),
+            "stages_s": _median_stages(sup.get("runs", [])),
             "wall_s_without": _median(none.get("wall_s")) if none else None,
             "support_filament_mm": with_fil - without_fil if with_fil is not None and without_fil is not None else None,
             "support_filament_mm_report": (sup.get("report") or {}).get("support_filament_mm"),
@@ -248,10 +250,17 @@ def _median(stats: dict[str, float] | None) -> float | None:
     return stats["median"] if stats else None
 
 
+def _median_stages(runs: list[dict[str, Any]]) -> float | None:
+    """Ours: the median over runs of the stages' own seconds (the report's stage_seconds), which is what a
+    warm worker spends on the job; the rest of the wall time is process start-up and imports."""
+    sums = sorted(sum(r["stage_seconds"].values()) for r in runs if r.get("rc") == 0 and r.get("stage_seconds"))
+    return sums[len(sums) // 2] if sums else None
+
+
 def table(summary: dict[str, dict[str, dict[str, Any]]]) -> str:
-    columns = ["model", "slicer", "wall s", "÷ Prusa", "support filament mm", "÷ Prusa", "support role mm",
-               "contact mm²", "÷ Prusa", "contact ≤1 mm mm²", "÷ Prusa", "unsupported mm", "without supports",
-               "strict unsupported mm", "without"]  # fmt: skip
+    columns = ["model", "slicer", "wall s", "÷ Prusa", "cpu s", "stages s", "support filament mm", "÷ Prusa",
+               "support role mm", "contact mm²", "÷ Prusa", "contact ≤1 mm mm²", "÷ Prusa", "unsupported mm",
+               "without supports", "strict unsupported mm", "without"]  # fmt: skip
     lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
     blank = " |" * (len(columns) - 3)
     for model, rows in summary.items():
@@ -263,7 +272,8 @@ def table(summary: dict[str, dict[str, dict[str, Any]]]) -> str:
             if v.get("support_filament_mm_report") is not None:
                 fil += f" (report {v['support_filament_mm_report']:.0f})"
             lines.append(
-                f"| {model} | {ROWS[row]} | {number(v['wall_s'])} | {number(v['wall_s_vs_prusa'])} | {fil} "
+                f"| {model} | {ROWS[row]} | {number(v['wall_s'])} | {number(v['wall_s_vs_prusa'])} "
+                f"| {number(v['cpu_s'])} | {number(v['stages_s'])} | {fil} "
                 f"| {number(v['support_filament_mm_vs_prusa'])} | {number(v['support_role_mm'], 0)} "
                 f"| {number(v['contact_mm2'], 0)} | {number(v['contact_mm2_vs_prusa'])} "
                 f"| {number(v['contact_reach_mm2'], 0)} | {number(v['contact_reach_mm2_vs_prusa'])} "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from pathlib import Path
 
@@ -218,3 +219,36 @@ def test_cutting_in_plane_blocks_gives_the_same_chains(monkeypatch: pytest.Monke
 def _face_extent(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
     z = mesh.vertices[:, 2][mesh.faces]
     return z.min(axis=1), z.max(axis=1)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(1, 60), st.randoms(use_true_random=False))
+def test_chain_labelling_matches_scipy_on_paths_and_rings(k: int, rnd: object) -> None:
+    """_lowest_in_chain labels the segment graph (paths and rings) as scipy's weak components do."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from pentaslice.stages.slicing.sections import _lowest_in_chain
+
+    order = list(range(k))
+    rnd.shuffle(order)  # type: ignore[attr-defined]
+    nxt = np.full(k, -1, dtype=np.int64)
+    i = 0
+    while i < k:  # cut the shuffled order into pieces; each becomes a path or a ring
+        size = rnd.randint(1, k - i)  # type: ignore[attr-defined]
+        piece = order[i : i + size]
+        for a, b in itertools.pairwise(piece):
+            nxt[a] = b
+        if rnd.random() < 0.5:  # type: ignore[attr-defined]
+            nxt[piece[-1]] = piece[0]
+        i += size
+    has = nxt >= 0
+    prv = np.full(k, -1, dtype=np.int64)
+    prv[nxt[has]] = np.flatnonzero(has)
+    lowest = _lowest_in_chain(prv, _lowest_in_chain(nxt, np.arange(k, dtype=np.int64)))
+    graph = coo_matrix((np.ones(int(has.sum())), (np.flatnonzero(has), nxt[has])), shape=(k, k))
+    n_comp, label = connected_components(graph, directed=True, connection="weak")
+    assert len(np.unique(lowest)) == n_comp
+    for comp in range(n_comp):
+        members = np.flatnonzero(label == comp)
+        assert (lowest[members] == members.min()).all()

@@ -10,9 +10,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
 
 from pentaslice.geometry.tolerance import Tolerance
 from pentaslice.geometry.types import FloatArray, IntArray, Mesh
@@ -49,13 +46,22 @@ def repair_mesh(name: str, raw: RawMesh, default_unit_to_mm: float, scale_ratio:
     del file_vertices
     vertices *= to_mm
     _check_finite(name, vertices)
-    labels, keep = _merge_near(vertices, tol.merge_mm)
-    vertices = vertices[keep]
-    faces, repeated = _drop_repeated(labels[faces])
+    faces, repeated = _drop_repeated(faces)
     if len(faces) == 0:
         raise MeshError(f"{name} has no usable triangles: all {repeated:,} are degenerate (repeated corners)")
-    faces, duplicates = _drop_duplicates(faces)
     topology = edge_topology(faces, len(vertices))
+    labels = keep = np.arange(len(vertices))
+    if topology.open_edges:
+        # Merging near vertices only closes cracks: a mesh without open edges has none to close.
+        labels, keep = _merge_near(vertices, tol.merge_mm)
+        vertices = vertices[keep]
+        faces, merged_repeated = _drop_repeated(labels[faces])
+        repeated += merged_repeated
+        if len(faces) == 0:
+            raise MeshError(f"{name} has no usable triangles: all {repeated:,} are degenerate (repeated corners)")
+    faces, duplicates = _drop_duplicates(faces)
+    if duplicates or len(keep) < len(labels):
+        topology = edge_topology(faces, len(vertices))
     faces, zero_area = _drop_loose_zero_area(vertices, faces, topology, tol.degenerate_area_mm2)
     if zero_area:
         topology = edge_topology(faces, len(vertices))
@@ -108,6 +114,12 @@ def _merge_near(vertices: FloatArray, merge_mm: float) -> tuple[IntArray, IntArr
     identity = np.arange(len(vertices))
     if merge_mm <= 0 or len(vertices) < 2:
         return identity, identity
+    # Here, not at the top: scipy.spatial and scipy.sparse cost 0.4 s of start-up, and only meshes
+    # with open edges come this way.
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
     # A k-d tree finds pairs across grid-cell borders that rounding coordinates would miss.
     pairs = cKDTree(vertices, balanced_tree=False, compact_nodes=False).query_pairs(merge_mm, output_type="ndarray")
     if len(pairs) == 0:

@@ -10,7 +10,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from pentaslice.geometry.types import FloatArray
 
@@ -28,6 +27,9 @@ class Closure:
 
 
 def _candidate_links(heads: FloatArray, tails: FloatArray, gap_mm: float) -> list[tuple[float, int, int]]:
+    # Here, not at the top: scipy.spatial costs 0.3 s of start-up, and only sections with open chains need it.
+    from scipy.spatial import cKDTree
+
     tree = cKDTree(heads)
     k = min(_NEIGHBOURS, len(heads))
     dist, idx = tree.query(tails, k=k, distance_upper_bound=gap_mm)

@@ -14,8 +14,6 @@ from itertools import pairwise
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 from pentaslice.geometry.types import FloatArray, IntArray, Mesh
 
@@ -155,6 +153,30 @@ def _rank_to_tail(nxt: IntArray) -> IntArray:
     return dist
 
 
+def _lowest_in_chain(link: IntArray, values: IntArray) -> IntArray:
+    """(k,) int64: the least of ``values`` over each node and every node it reaches along ``link``.
+
+    The segments form paths and rings (a node has at most one successor and one predecessor), so
+    pointer jumping finds it in log2(longest chain) rounds; a ring is done once a round changes
+    nothing (the least of a window then equals the least of twice that window, hence of the ring).
+    It stands in for scipy's connected_components, whose import alone costs 0.3 s of start-up.
+    """
+    best = values.copy()
+    jump = link.copy()
+    live = np.flatnonzero(jump >= 0)
+    while len(live):
+        target = jump[live]
+        reached = np.minimum(best[live], best[target])
+        changed = reached != best[live]
+        best[live] = reached
+        jump[live] = jump[target]
+        ended = jump[live] < 0
+        if not changed.any() and not ended.any():
+            break  # only rings are left, and each node already holds its ring's least value
+        live = live[~ended]
+    return best
+
+
 def link_sections(mesh: Mesh, planes: FloatArray) -> Chains:
     """Cut ``mesh`` with the planes z = planes[i] ((n,) float64 mm, increasing) and link the cuts.
 
@@ -192,15 +214,15 @@ def _link(points: FloatArray, start_key: IntArray, end_key: IntArray, plane: Int
         return Chains(np.zeros((0, 2)), np.zeros(1, dtype=np.int64), empty_i, np.zeros(0, dtype=bool))
     nxt = _unique_successor(start_key, end_key)
     has_next = nxt >= 0
-    graph = coo_matrix((np.ones(int(has_next.sum())), (np.flatnonzero(has_next), nxt[has_next])), shape=(k, k))
-    n_comp, label = connected_components(graph, directed=True, connection="weak")
     prv = np.full(k, -1, dtype=np.int64)
     prv[nxt[has_next]] = np.flatnonzero(has_next)
+    lowest = _lowest_in_chain(prv, _lowest_in_chain(nxt, np.arange(k, dtype=np.int64)))
+    root, label = np.unique(lowest, return_inverse=True)
+    label = label.reshape(-1)
+    n_comp = len(root)
     open_comp = np.zeros(n_comp, dtype=bool)
     open_comp[label[prv < 0]] = True
     # Cut every ring at its lowest-numbered segment so that all chains become paths.
-    root = np.full(n_comp, k, dtype=np.int64)
-    np.minimum.at(root, label, np.arange(k, dtype=np.int64))
     ring_roots = root[~open_comp]
     cut = nxt.copy()
     cut[prv[ring_roots]] = -1

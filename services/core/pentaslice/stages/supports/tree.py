@@ -34,7 +34,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial import cKDTree
 
 from pentaslice.geometry.raycast import SortedHits
 from pentaslice.geometry.types import FloatArray, IntArray
@@ -473,6 +472,8 @@ def _nearest_other(at: FloatArray, bound: float) -> tuple[IntArray, FloatArray]:
 
     A point's own entry is not always the first of its two nearest when points coincide.
     """
+    from scipy.spatial import cKDTree  # here, not at the top: scipy.spatial costs 0.3 s of start-up, tree supports only
+
     dist, near = cKDTree(at).query(at, k=2, distance_upper_bound=bound)
     own = near[:, 0] == np.arange(len(at))
     other = np.where(own, near[:, 1], near[:, 0])
