@@ -30,7 +30,7 @@ from pentaslice_contracts.farm import (
     PrintRecord,
     PrintState,
 )
-from pentaslice_contracts.jobs import JobRecord, JobStatus, utcnow
+from pentaslice_contracts.jobs import STAGES_BY_MODE, JobRecord, JobStatus, utcnow
 from pentaslice_store.tokens import TokenInfo
 
 router = APIRouter(prefix="/v1", tags=["farm"])
@@ -183,6 +183,14 @@ def _constraints(svc: Services, job: JobRecord, body: PrintCreate) -> PrintConst
 async def create_print(body: PrintCreate, request: Request, caller: Caller) -> Response:
     svc = services(request)
     job = await owned_job(svc, body.job_id, caller)
+    if "gcode" not in STAGES_BY_MODE.get(job.mode, ()):
+        message = (
+            f"job {job.id} is a {job.mode} job, which makes no G-code (an orient job only previews the"
+            " orientation); slice the model in planar or five-axis mode to print it"
+        )
+        raise ProblemError(
+            422, message, kind="job-without-gcode", errors=[FieldProblem(field="body.job_id", message=message)]
+        )
     if job.status is not JobStatus.SUCCEEDED or "gcode" not in job.artifacts:
         raise ProblemError(
             409, f"job {job.id} is {job.status.value}: only a succeeded job can be printed", kind="job-not-printable"

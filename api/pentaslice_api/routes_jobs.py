@@ -55,7 +55,13 @@ UPLOAD_BODY: dict[str, Any] = {
                             ' or flat ({"slice.layer_height_mm": 0.1}); GET /v1/settings/schema lists them.',
                         },
                         "printer": {"type": "string", "default": DEFAULT_PRINTER, "description": "GET /v1/profiles."},
-                        "mode": {"type": "string", "enum": list(MODES), "default": DEFAULT_MODE},
+                        "mode": {
+                            "type": "string",
+                            "enum": list(MODES),
+                            "default": DEFAULT_MODE,
+                            "description": "orient: only choose and place the orientation (model.stl and a report"
+                            " of the direction chosen and its scores, no G-code), to preview it before slicing.",
+                        },
                     },
                 }
             }

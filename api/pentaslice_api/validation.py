@@ -16,7 +16,8 @@ from pentaslice_contracts.formats import MESH_FORMATS
 from pentaslice_contracts.jobs import STAGES_BY_MODE
 from pentaslice_contracts.settings import all_keys, flatten_settings
 
-MODES = ("planar", "five-axis")
+MODES = ("planar", "five-axis", "orient")
+"""orient: the orientation preview (ingest and orient only, no G-code), for the upload page."""
 _KEY_IN_REASON = re.compile(r"setting '([^']*)'")
 _ALLOWED_IN_REASON = re.compile(r"\(allowed: ([^)]*)\)\s*$")
 _CLI_HINT = "`pentaslice settings` lists them"

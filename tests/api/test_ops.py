@@ -67,7 +67,7 @@ def test_openapi_describes_problems_on_every_error_response(api: RunningApi) -> 
                 assert "401" in operation["responses"], (method, path)
     assert error_codes > 40
     upload = spec["paths"]["/v1/jobs"]["post"]["requestBody"]["content"]["multipart/form-data"]["schema"]
-    assert upload["required"] == ["file"] and upload["properties"]["mode"]["enum"] == ["planar", "five-axis"]
+    assert upload["required"] == ["file"] and upload["properties"]["mode"]["enum"] == ["planar", "five-axis", "orient"]
     assert spec["paths"]["/v1/jobs/{job_id}"]["get"]["security"] == [{"HTTPBearer": []}]
 
 

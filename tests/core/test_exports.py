@@ -19,8 +19,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from PIL import Image
 
-from pentaslice.exports import layers_to_cli, layers_to_png_zip, layers_to_svg, layers_to_svg_pages
+from pentaslice.exports.cli_format import layers_to_cli
 from pentaslice.exports.hatching import hatch_island
+from pentaslice.exports.png import layers_to_png_zip
+from pentaslice.exports.svg import layers_to_svg, layers_to_svg_pages
 from pentaslice.geometry.types import Area, Island, Loop
 from pentaslice.layers import Layer, LayerStack
 from pentaslice_contracts import SettingsError

@@ -256,3 +256,15 @@ def test_custom_weights_and_bad_settings() -> None:
                        ("orient.directions", "100"), ("orient.load_direction", "[0, 0, 0]")):  # fmt: skip
         with pytest.raises(SettingsError, match=key.split(".")[1]):
             apply_overrides(Settings(), {key: value})
+
+
+@pytest.mark.parametrize(("count", "subdivisions"), [(12, 0), (42, 1), (162, 2), (642, 3)])
+def test_uniform_directions_are_trimesh_icosphere_vertices(count: int, subdivisions: int) -> None:
+    """The numpy subdivision gives trimesh's icosphere, to the bit (the candidates did not move)."""
+    import trimesh
+
+    from pentaslice.stages.orient.candidates import uniform_directions
+
+    vertices = trimesh.creation.icosphere(subdivisions=subdivisions).vertices
+    expected = vertices / np.linalg.norm(vertices, axis=1, keepdims=True)
+    assert np.array_equal(uniform_directions(count), expected)

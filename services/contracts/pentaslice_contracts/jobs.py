@@ -24,13 +24,20 @@ class JobStatus(StrEnum):
         return self in (JobStatus.SUCCEEDED, JobStatus.FAILED, JobStatus.CANCELED)
 
 
-JobMode = Literal["planar", "five-axis"]
+JobMode = Literal["planar", "five-axis", "orient"]
+"""orient: the orientation preview, ingest and orient only: the placed model (model.stl) and a report of the
+chosen build direction and its scores, no G-code (so never a print)."""
 
 # Stage names in pipeline order per mode; the core's pipeline.py is the authority and a test keeps
 # these in step with it (the API must know them without importing the core).
 PLANAR_STAGES: tuple[str, ...] = ("ingest", "orient", "support", "slice", "path", "gcode")
 FIVE_AXIS_STAGES: tuple[str, ...] = ("ingest", "place", "segment", "slice", "path", "gcode", "baseline")
-STAGES_BY_MODE: dict[str, tuple[str, ...]] = {"planar": PLANAR_STAGES, "five-axis": FIVE_AXIS_STAGES}
+ORIENT_STAGES: tuple[str, ...] = ("ingest", "orient")
+STAGES_BY_MODE: dict[str, tuple[str, ...]] = {
+    "planar": PLANAR_STAGES,
+    "five-axis": FIVE_AXIS_STAGES,
+    "orient": ORIENT_STAGES,
+}
 
 TASK_PREFIX = "pentaslice.stage."
 QUEUE = "pentaslice"

@@ -104,6 +104,14 @@ def build_parser() -> argparse.ArgumentParser:
         default="planar",
         help="planar: 3-axis layers with supports; five-axis: support-free components (needs a five-axis printer)",
     )
+    s.add_argument(
+        "-j",
+        "--jobs",
+        type=int,
+        default=None,
+        metavar="N",
+        help="processes for the per-layer path work (default: every core this process may use; 1: none forked)",
+    )
     lay = sub.add_parser("layers", help="export layer contours as SVG, CLI (Common Layer Interface) or PNG zip")
     _settings_args(lay)
     lay.add_argument("--format", required=True, choices=["svg", "cli", "png"], help="export format")
@@ -240,6 +248,14 @@ def _profile(args: argparse.Namespace) -> PrinterProfile:
     return load_profile(args.printer)
 
 
+def _jobs(requested: int | None) -> int:
+    if requested is None:
+        return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    if requested < 1:
+        raise SettingsError(f"--jobs must be at least 1, got {requested}")
+    return requested
+
+
 def cmd_slice(args: argparse.Namespace) -> int:
     from pentaslice.pipeline import slice_model
 
@@ -250,7 +266,8 @@ def cmd_slice(args: argparse.Namespace) -> int:
             f"--mode five-axis needs a printer whose table tilts and turns; '{profile.name}' is {profile.kinematics}"
             " (try --printer five-axis-ac)"
         )
-    result = slice_model(_read_sources(args.inputs), settings, profile, _progress(args), mode=args.mode)
+    sources, workers = _read_sources(args.inputs), _jobs(args.jobs)
+    result = slice_model(sources, settings, profile, _progress(args), mode=args.mode, workers=workers)
     write_atomic(args.output, result.gcode.text.encode())
     if args.report:
         write_atomic(args.report, (json.dumps(result.report, indent=2) + "\n").encode())
@@ -266,7 +283,9 @@ def cmd_slice(args: argparse.Namespace) -> int:
 
 
 def cmd_layers(args: argparse.Namespace) -> int:
-    from pentaslice.exports import layers_to_cli, layers_to_png_zip, layers_to_svg
+    from pentaslice.exports.cli_format import layers_to_cli
+    from pentaslice.exports.png import layers_to_png_zip
+    from pentaslice.exports.svg import layers_to_svg
     from pentaslice.pipeline import slice_to_layers
 
     settings = resolve_settings(args)

@@ -3,6 +3,7 @@
 planar: ingest -> orient -> support -> slice -> path -> gcode.
 five-axis: ingest -> place -> segment -> slice (per component) -> path -> gcode -> baseline (the same
 part 3-axis, with and without supports, for the savings in the report).
+orient: ingest -> orient, the orientation preview (the placed model and the chosen direction, no G-code).
 
 Stages run in one process (``slice_model``, the CLI) or one at a time from artifacts
 (``run_stage``, the worker): both walk the same table, so the order cannot drift apart.
@@ -18,7 +19,6 @@ from typing import Any
 
 from pentaslice import __version__, artifacts, artifacts_fiveaxis, report
 from pentaslice.exports import preview
-from pentaslice.fiveaxis.collision import check_collisions
 from pentaslice.fiveaxis.frames import moved_like
 from pentaslice.geometry.tolerance import DEFAULT_TOLERANCE, Tolerance
 from pentaslice.layers import LayerStack
@@ -46,6 +46,8 @@ class Job:
     settings: Settings
     profile: PrinterProfile
     tol: Tolerance = DEFAULT_TOLERANCE
+    workers: int = 1
+    """Processes the path stage may fork for its per-layer work (the CLI: every core; a worker: 1)."""
 
 
 @dataclass(frozen=True)
@@ -91,7 +93,8 @@ def _slice(job: Job, values: Mapping[str, Any], progress: Progress | None) -> di
 
 
 def _path(job: Job, values: Mapping[str, Any], progress: Progress | None) -> dict[str, Any]:
-    return {"toolpaths": plan_paths(values["layers"], job.settings.path, job.tol, progress, job.settings.support)}
+    s = job.settings
+    return {"toolpaths": plan_paths(values["layers"], s.path, job.tol, progress, s.support, workers=job.workers)}
 
 
 def _gcode(job: Job, values: Mapping[str, Any], progress: Progress | None) -> dict[str, Any]:
@@ -172,6 +175,8 @@ def _path_components(job: Job, values: Mapping[str, Any], progress: Progress | N
 
 def _gcode_fiveaxis(job: Job, values: Mapping[str, Any], progress: Progress | None) -> dict[str, Any]:
     s = job.settings
+    from pentaslice.fiveaxis.collision import check_collisions  # five-axis only; it pulls in scipy.spatial
+
     found = check_collisions(values["toolpaths"], job.profile, s.fiveaxis.collision_clearance_mm)
     if found.count:
         first = found.collisions[0]
@@ -227,10 +232,13 @@ FIVE_AXIS_STAGES: tuple[Stage, ...] = (
     ),
     Stage("baseline", ("model",), ("baseline",), _baseline),
 )
-MODES: dict[str, tuple[Stage, ...]] = {"planar": PLANAR_STAGES, "five-axis": FIVE_AXIS_STAGES}
+ORIENT_STAGES: tuple[Stage, ...] = tuple(s for s in PLANAR_STAGES if s.name in ("ingest", "orient"))
+"""The orientation preview: the planar job's own ingest and orient, so it chooses what slicing would."""
+MODES: dict[str, tuple[Stage, ...]] = {"planar": PLANAR_STAGES, "five-axis": FIVE_AXIS_STAGES, "orient": ORIENT_STAGES}
 REPORT_INPUTS: dict[str, tuple[str, ...]] = {
     "planar": ("model", "orientation", "supports", "layers", "toolpaths", "estimate"),
     "five-axis": ("model", "orientation", "components", "toolpaths", "estimate", "collisions", "poses", "baseline"),
+    "orient": ("model", "orientation"),
 }
 """The stored artifacts each mode's job report is built from."""
 
@@ -318,11 +326,18 @@ def slice_model(
     progress: StageProgress | None = None,
     tol: Tolerance = DEFAULT_TOLERANCE,
     mode: str = "planar",
+    workers: int = 1,
 ) -> SliceResult:
-    """The whole pipeline of ``mode`` in this process: model files to G-code and a report (``sources`` as above)."""
+    """The whole pipeline of ``mode`` in this process: model files to G-code and a report (``sources`` as above).
+
+    ``workers``: processes the path stage may use (see ``Job.workers``); the result does not depend on it.
+    """
+    if mode == "orient":
+        raise SettingsError("mode 'orient' makes no G-code: rank the orientations with `pentaslice orient` instead")
     values: dict[str, Any] = {"sources": sources}
     inputs = report_inputs(mode)
-    seconds = _run_in_process(stages_for(mode), Job(settings, profile, tol), values, progress, keep=inputs)
+    job = Job(settings, profile, tol, workers)
+    seconds = _run_in_process(stages_for(mode), job, values, progress, keep=inputs)
     built = _build_report(mode, values, seconds)
     return SliceResult(values["model"], values.get("layers"), values["toolpaths"], values["gcode"], built)
 
@@ -387,6 +402,8 @@ def report_from_artifacts(
 def _build_report(mode: str, values: Mapping[str, Any], seconds: dict[str, float]) -> dict[str, Any]:
     if mode == "planar":
         return report.planar_report(values, values["estimate"], seconds)
+    if mode == "orient":
+        return report.orient_report(values, seconds)
     return report.fiveaxis_report(values, seconds)
 
 

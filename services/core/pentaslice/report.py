@@ -171,3 +171,21 @@ def fiveaxis_report(values: Mapping[str, Any], seconds: dict[str, float]) -> dic
         **_placement(values, model, seconds),
         "warnings": [*model.warnings, *seg.warnings, *toolpaths.warnings],
     }
+
+
+def orient_report(values: Mapping[str, Any], seconds: dict[str, float]) -> dict[str, Any]:
+    """The report of an orient job (the orientation preview, no G-code): per part the build direction
+    chosen and its objective scores against the file's own orientation, and the ``orient.rotate_deg``
+    that slices the parts in exactly the placement shown (``rotate_deg``; None when the parts were
+    turned differently, which one setting cannot say)."""
+    model: LoadedModel = values["model"]
+    orientation = [{**entry, "rotate_deg": list(entry["rotation_deg"])} for entry in values["orientation"]]
+    turns = [entry["rotate_deg"] for entry in orientation]
+    common = turns[0] if all(np.allclose(turn, turns[0], rtol=0.0, atol=1e-9) for turn in turns) else None
+    return {
+        "pentaslice_version": __version__,
+        "mode": "orient",
+        "rotate_deg": common,
+        **_placement({**values, "orientation": orientation}, model, seconds),
+        "warnings": list(model.warnings),
+    }

@@ -1,5 +1,6 @@
 // A finished job's report as people read it: the summary figures, the five-axis components and
-// what five-axis saved against 3-axis printing (report["baseline"]), and the warnings.
+// what five-axis saved against 3-axis printing (report["baseline"]), the scores of an orientation
+// an automatic preset chose (an orient job's report, also shown on the upload page), and the warnings.
 
 import { h } from "./dom.js";
 import { angle, duration, number, percentOf } from "./format.js";
@@ -34,6 +35,72 @@ function orientation(report) {
       const turn = (o.rotation_deg || []).map((v) => number(v, 1)).join(", ");
       return h("li", {}, `${o.name}: build direction (${o.direction.map((v) => number(v, 2)).join(", ")}), ${how}${turn ? `, turned (${turn})°` : ""}.`);
     }),
+  );
+}
+
+// The objectives the orient stage scores each build direction on (OrientationScore), with units.
+const OBJECTIVES = [
+  ["support_volume_mm3", "Support volume", (v) => `${number(v, 0)} mm³`],
+  ["support_contact_mm2", "Support contact area", (v) => `${number(v, 0)} mm²`],
+  ["build_height_mm", "Build height", (v) => `${number(v, 1)} mm`],
+  ["build_time_s", "Print time (rough estimate)", duration],
+  ["surface_error_mm2", "Stair-stepped surface", (v) => `${number(v, 0)} mm²`],
+  ["stability_ratio", "Stability (ratio; 0: centre of mass over the edge of its footprint)", (v) => number(v, 2)],
+  ["strength_penalty", "Layers across the load (0 best, 1 worst)", (v) => number(v, 2)],
+  ["score", "Preset score (lower is better)", (v) => number(v, 3)],
+];
+
+/** An angle in degrees to one decimal, without a "-0.0°" for float noise. */
+function degrees(value) {
+  const rounded = Math.round(value * 10) / 10;
+  return `${(rounded === 0 ? 0 : rounded).toFixed(1)}°`;
+}
+
+/** "turned about X, then Y, then Z by (-90.0°, 0.0°, 0.0°)" for a [x, y, z] turn in degrees. */
+export function turnText(turn) {
+  return `turned about X, then Y, then Z by (${turn.map(degrees).join(", ")})`;
+}
+
+/** One part's automatic orientation (a report "orientation" entry): how it was chosen, in a sentence. */
+export function chosenText(entry) {
+  const turn = entry.rotate_deg || entry.rotation_deg || [0, 0, 0];
+  const direction = (entry.direction || []).map((v) => number(v, 2)).join(", ");
+  const tried = Number.isFinite(entry.candidates) ? `; the best of ${entry.candidates} directions tried` : "";
+  return `${entry.name}: ${turnText(turn)}, build direction (${direction}) by the ${entry.preset} preset${tried}.`;
+}
+
+/** The objective scores of the orientation chosen against those of the file's own, or null. */
+export function orientationScores(entry) {
+  const chosen = entry.chosen;
+  if (!chosen) return null;
+  const input = entry.input || {};
+  const wanted = ([key]) =>
+    Number.isFinite(chosen[key]) && (key !== "strength_penalty" || entry.preset === "strongest" || chosen[key] !== 0);
+  const show = (format, value) => (Number.isFinite(value) ? format(value) : "–");
+  return h(
+    "table",
+    { class: "orient-scores" },
+    h("caption", {}, `Scores of ${entry.name} as chosen and as in the file`),
+    h("thead", {}, h("tr", {}, ["Objective", "Chosen", "As in the file"].map((t) => h("th", { scope: "col" }, t)))),
+    h(
+      "tbody",
+      {},
+      OBJECTIVES.filter(wanted).map(([key, label, format]) =>
+        h("tr", { dataset: { objective: key } }, h("th", { scope: "row" }, label), h("td", {}, show(format, chosen[key])), h("td", {}, show(format, input[key]))),
+      ),
+    ),
+  );
+}
+
+/** An orient job's report: per part the orientation chosen and its scores (it has no layers or G-code). */
+function orientSummary(report) {
+  const parts = (report.orientation || []).filter((o) => o && o.mode === "auto");
+  if (!parts.length) return h("p", { id: "report-summary" }, "The parts keep the orientation they were given; no preset chose one.");
+  return h(
+    "div",
+    { id: "report-summary" },
+    h("p", {}, "An orientation preview: the model is placed, not sliced."),
+    parts.map((o) => [h("p", {}, chosenText(o)), orientationScores(o)]),
   );
 }
 
@@ -106,8 +173,7 @@ export function reportSection(report) {
     "section",
     { class: "report", "aria-labelledby": "report-title" },
     h("h2", { id: "report-title" }, "Report"),
-    summary(report),
-    orientation(report),
+    report.mode === "orient" ? orientSummary(report) : [summary(report), orientation(report)],
     components(report),
     savings(report),
     warnings(report),

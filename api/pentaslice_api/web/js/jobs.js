@@ -260,7 +260,10 @@ export async function mountJobDetail(main, [jobId], { signal }) {
     }, { id: "send-to-queue" });
     finished.append(
       h("section", { class: "downloads", "aria-labelledby": "downloads-title" }, h("h2", { id: "downloads-title" }, "Downloads"), h("div", { class: "actions" }, links)),
-      h("section", { class: "queue", "aria-labelledby": "queue-title" }, h("h2", { id: "queue-title" }, "Print"), h("div", { class: "actions" }, send), queued),
+      // an orient job (the upload page's orientation preview) has no G-code to print
+      job.artifacts.gcode
+        ? h("section", { class: "queue", "aria-labelledby": "queue-title" }, h("h2", { id: "queue-title" }, "Print"), h("div", { class: "actions" }, send), queued)
+        : null,
     );
     if (job.artifacts.gcode) {
       const section = h("section", { class: "preview", id: "preview", "aria-labelledby": "preview-title" }, h("h2", { id: "preview-title" }, "Preview"));

@@ -1,9 +1,12 @@
 // The upload page: a file (dropped or picked), the printer profile, the mode, the orientation
-// preset with a look at the part as it will be turned, and the generated settings form.
+// preset with a look at the part as it will be turned (for an automatic preset, the server's choice
+// previewed by an orient job, which Slice then prints exactly), and the generated settings form.
 
 import { describeError, getJson, uploadForm } from "./api.js";
 import { clear, errorBox, h, progressBar } from "./dom.js";
 import { bytes } from "./format.js";
+import { chosenText, orientationScores } from "./job-report.js";
+import { OrientJobError, previewOrientation } from "./orient-preview.js";
 import { buildSettingsForm, parseOption } from "./settings-form.js";
 import { parseStl, rotateXYZ } from "./stl.js";
 import { webglAvailable } from "./webgl.js";
@@ -20,11 +23,17 @@ const ORIENT_CHOICES = [
   { value: "rotate", label: "Turn by hand" },
 ];
 
+// What the orient stage reads besides the preset (pipeline._orient and the loader): a change to one
+// of these may change the direction the preset chooses, so it makes a preview out of date.
+const CHOICE_INPUTS = /^(load\.|orient\.|slice\.layer_height_mm$|slice\.first_layer_height_mm$|support\.mode$|support\.overhang_angle_deg$)/;
+
 function orientationSettings(choice, rotation) {
   if (choice === "none") return { "orient.mode": "none" };
   if (choice === "rotate") return { "orient.mode": "none", "orient.rotate_deg": rotation };
   return choice === "min-support" ? {} : { "orient.preset": choice };
 }
+
+const automatic = (choice) => choice !== "none" && choice !== "rotate";
 
 export async function mountUpload(main, _params, { signal }) {
   main.append(h("h1", {}, "Upload a model"));
@@ -38,6 +47,8 @@ export async function mountUpload(main, _params, { signal }) {
 
   let file = null;
   let orientView = null;
+  let previewed = null; // {key, report} of the orient job whose choice Slice prints
+  let previewRun = null; // AbortController of the orientation preview under way
 
   // -- file -----------------------------------------------------------------------------------
   const fileInput = h("input", { id: "file-input", name: "file", type: "file", accept: ACCEPT, "aria-describedby": "file-hint file-error" });
@@ -57,6 +68,7 @@ export async function mountUpload(main, _params, { signal }) {
     fileError.textContent = "";
     fileInput.removeAttribute("aria-invalid");
     chosen.textContent = picked ? `${picked.name}, ${bytes(picked.size)}` : "No file chosen yet.";
+    dropPreview(null);
     updateOrientPreview();
   };
   fileInput.addEventListener("change", () => setFile(fileInput.files[0] || null));
@@ -107,6 +119,7 @@ export async function mountUpload(main, _params, { signal }) {
     describePrinter();
     settings.setMode(mode());
     orientSet.hidden = wantsTable;
+    if (dropPreview(null)) updateOrientPreview();
   };
   printer.addEventListener("change", () => {
     printerError.textContent = "";
@@ -126,23 +139,34 @@ export async function mountUpload(main, _params, { signal }) {
   const orientCanvas = h("canvas", { class: "orient-canvas", tabindex: "0", "aria-label": "The part as it will be placed: drag to turn the view, wheel to zoom" });
   const orientStage = h("div", { class: "orient-stage", hidden: true }, orientCanvas);
   const orientNote = h("p", { class: "hint", id: "orient-note", "aria-live": "polite" });
+  const previewButton = h("button", { type: "button", id: "orient-preview-button", "aria-describedby": "orient-preview-status" }, "Preview orientation");
+  const previewBar = progressBar("Orientation preview progress", 0);
+  previewBar.hidden = true;
+  const previewStatus = h("p", { id: "orient-preview-status", class: "hint", role: "status" });
+  const previewRow = h("div", { class: "actions" }, previewButton, previewBar, previewStatus);
+  const previewResult = h("div", { id: "orient-result" });
+  const previewProblem = h("div", { id: "orient-problem" });
   const orientSet = h(
     "fieldset",
     { class: "orientation" },
     h("legend", {}, "Orientation"),
     h("div", { class: "setting" }, h("label", { for: "orient-choice" }, "Build direction"), orientChoice, orientHint),
     rotateRow,
+    previewRow,
+    previewProblem,
     orientStage,
     orientNote,
+    previewResult,
   );
   const rotation = () => parseOption({ kind: "vector3", nullable: false }, rotateInput.value);
   const onOrient = () => {
     const choice = orientChoice.value;
     rotateRow.hidden = choice !== "rotate";
-    orientHint.textContent =
-      choice === "none" || choice === "rotate"
-        ? "The part is printed the way it is turned below."
-        : "Slicing tries 162 directions and keeps the best for this goal; the job page shows the one chosen.";
+    previewRow.hidden = !automatic(choice);
+    orientHint.textContent = automatic(choice)
+      ? "Slicing tries 162 directions and keeps the best for this goal. Preview orientation makes that choice on the server and shows it with its scores; Slice then prints exactly that orientation."
+      : "The part is printed the way it is turned below.";
+    dropPreview(null);
     updateOrientPreview();
   };
   orientChoice.addEventListener("change", onOrient);
@@ -182,6 +206,11 @@ export async function mountUpload(main, _params, { signal }) {
     const choice = orientChoice.value;
     const turn = choice === "rotate" ? rotation().value || [0, 0, 0] : [0, 0, 0];
     rotateXYZ(parsed.positions, turn);
+    await showParsed(mine, parsed, choice);
+  }
+
+  /** Put `parsed` in the 3D view unless a newer look (token `mine`) was asked for meanwhile. */
+  async function showParsed(mine, parsed, choice) {
     const { view, note } = await showOrientation(orientView, orientCanvas, parsed, choice);
     if (mine !== previewToken || signal.aborted) {
       if (view && view !== orientView) view.dispose();
@@ -190,6 +219,121 @@ export async function mountUpload(main, _params, { signal }) {
     orientView = view;
     orientStage.hidden = !view;
     orientNote.textContent = note;
+  }
+
+  // -- the orientation preview (an orient job) ------------------------------------------------
+  /** The inputs a preview depends on: the file, the mode, the preset and the settings the choice reads. */
+  function previewKey(values) {
+    const read = Object.entries(values).filter(([key]) => CHOICE_INPUTS.test(key));
+    const picked = file && [file.name, file.size, file.lastModified];
+    return JSON.stringify({ picked, mode: mode(), choice: orientChoice.value, read });
+  }
+
+  /** Forget the preview (and stop one under way); `reason` is said when one was shown. True if one was. */
+  function dropPreview(reason) {
+    if (previewRun) previewRun.abort();
+    previewRun = null;
+    const had = previewed !== null;
+    previewed = null;
+    clear(previewResult);
+    clear(previewProblem);
+    previewBar.hidden = true;
+    previewButton.disabled = false;
+    previewStatus.textContent = had && reason ? reason : "";
+    return had;
+  }
+
+  async function runPreview() {
+    clear(problemBox);
+    if (!file) {
+      noFile();
+      return;
+    }
+    const checked = checkedSettings();
+    if (!checked) return;
+    dropPreview(null);
+    const run = new AbortController();
+    previewRun = run;
+    const leave = () => run.abort();
+    signal.addEventListener("abort", leave, { once: true });
+    const key = previewKey(checked);
+    const choice = orientChoice.value;
+    previewButton.disabled = true;
+    previewBar.hidden = false;
+    previewBar.update(0);
+    previewStatus.textContent = "Sending the file for the preview…";
+    try {
+      const got = await previewOrientation({
+        file,
+        printer: printer.value,
+        settings: { ...checked, ...orientationSettings(choice) },
+        signal: run.signal,
+        maxBytes: PREVIEW_MAX_BYTES,
+        onUpload: (sent, total) => previewBar.update(total ? sent / total : null),
+        onEvent: (data) => {
+          previewBar.update(data.progress ?? null);
+          previewStatus.textContent = data.stage ? `Choosing the orientation: stage ${data.stage}…` : "Waiting for a worker…";
+        },
+      });
+      if (run.signal.aborted) return;
+      previewed = { key, report: got.report };
+      showPreview(got);
+    } catch (error) {
+      if (error.name === "AbortError" || run.signal.aborted) return;
+      showPreviewError(error);
+    } finally {
+      signal.removeEventListener("abort", leave);
+      if (previewRun === run) {
+        previewRun = null;
+        previewButton.disabled = false;
+        previewBar.hidden = true;
+      }
+    }
+  }
+  previewButton.addEventListener("click", runPreview);
+
+  function showPreview({ report, model }) {
+    const chosenParts = (report.orientation || []).filter((o) => o.mode === "auto");
+    previewStatus.textContent = "";
+    clear(previewResult);
+    previewResult.append(
+      h("h3", { id: "orient-result-title" }, "The orientation the preset chose"),
+      h("ul", { id: "orient-chosen" }, chosenParts.map((o) => h("li", {}, chosenText(o)))),
+      ...chosenParts.map((o) => orientationScores(o)).filter(Boolean),
+      h(
+        "p",
+        { class: "hint", id: "orient-slice-note" },
+        report.rotate_deg
+          ? "Slice prints exactly this orientation (it sends the turn as orient.rotate_deg)."
+          : "The parts were turned differently and one setting turns all of them alike, so Slice lets the preset choose again (the same choice).",
+      ),
+    );
+    const mine = ++previewToken;
+    if (model) showParsed(mine, model, "previewed");
+    else {
+      orientStage.hidden = true;
+      orientNote.textContent = "The placed model is too large to show here; the scores above are the chosen orientation's.";
+    }
+  }
+
+  function showPreviewError(error) {
+    previewStatus.textContent = "";
+    if (!(error instanceof OrientJobError)) {
+      showUploadError(error, previewProblem, "The orientation preview was refused");
+      return;
+    }
+    const failure = error.job.error;
+    const where = failure && failure.stage ? ` in stage ${failure.stage}` : "";
+    const kind = failure ? ` (${failure.kind} error)` : "";
+    const box = h("div", { class: "problem", role: "alert", tabindex: "-1", id: "orient-problem-box" },
+      h("p", { class: "problem-title" }, `The orientation could not be previewed: the job ${error.job.status}${where}${kind}`),
+      h("p", { class: "problem-detail" }, error.message));
+    previewProblem.replaceChildren(box);
+    if (failure && (failure.kind === "input" || failure.kind === "mesh")) {
+      fileError.textContent = failure.reason;
+      fileInput.setAttribute("aria-invalid", "true");
+    }
+    box.focus();
   }
 
   // -- settings -------------------------------------------------------------------------------
@@ -216,31 +360,55 @@ export async function mountUpload(main, _params, { signal }) {
     h("div", { class: "actions" }, submit, sending),
   );
   for (const radio of modeRadios) radio.addEventListener("change", onMode);
+  // A setting the choice reads changed after a preview: the preset might now choose otherwise.
+  form.addEventListener("change", (event) => {
+    if (!previewed || event.target === fileInput || event.target === orientChoice) return;
+    if (previewKey(settings.overrides().values) === previewed.key) return;
+    dropPreview("The settings the choice depends on changed: preview again to see the preset's new choice.");
+    updateOrientPreview();
+  });
   main.append(form);
   onMode();
   onOrient();
+
+  function noFile() {
+    fileError.textContent = "Choose a model file first.";
+    fileInput.setAttribute("aria-invalid", "true");
+    fileInput.focus();
+  }
+
+  /** The changed settings, or null after pointing at the first one that is wrong. */
+  function checkedSettings() {
+    const { values, errors } = settings.overrides();
+    const turn = rotation();
+    if (orientChoice.value === "rotate" && turn.error) errors.unshift({ message: turn.error, input: rotateInput });
+    if (!errors.length) return values;
+    const details = errors[0].input.closest("details");
+    if (details) details.open = true;
+    errors[0].input.focus();
+    problemBox.append(h("p", { class: "problem", role: "alert" }, `Fix ${errors.length} setting${errors.length > 1 ? "s" : ""} first: ${errors[0].key || "rotation"} ${errors[0].message}.`));
+    return null;
+  }
+
+  /** How Slice turns the part: exactly as previewed when the preview is still current, else the choice made here. */
+  function sliceOrientation(values) {
+    if (previewed && previewed.report.rotate_deg && previewed.key === previewKey(values)) {
+      return { "orient.mode": "none", "orient.rotate_deg": previewed.report.rotate_deg };
+    }
+    return orientationSettings(orientChoice.value, rotation().value);
+  }
 
   form.addEventListener("submit", async (event) => {
     event.preventDefault();
     clear(problemBox);
     printerError.textContent = "";
     if (!file) {
-      fileError.textContent = "Choose a model file first.";
-      fileInput.setAttribute("aria-invalid", "true");
-      fileInput.focus();
+      noFile();
       return;
     }
-    const { values, errors } = settings.overrides();
-    const turn = rotation();
-    if (orientChoice.value === "rotate" && turn.error) errors.unshift({ message: turn.error, input: rotateInput });
-    if (errors.length) {
-      const details = errors[0].input.closest("details");
-      if (details) details.open = true;
-      errors[0].input.focus();
-      problemBox.append(h("p", { class: "problem", role: "alert" }, `Fix ${errors.length} setting${errors.length > 1 ? "s" : ""} first: ${errors[0].key || "rotation"} ${errors[0].message}.`));
-      return;
-    }
-    const overrides = mode() === "five-axis" ? values : { ...values, ...orientationSettings(orientChoice.value, turn.value) };
+    const values = checkedSettings();
+    if (!values) return;
+    const overrides = mode() === "five-axis" ? values : { ...values, ...sliceOrientation(values) };
     const body = new FormData();
     body.append("printer", printer.value);
     body.append("mode", mode());
@@ -260,8 +428,8 @@ export async function mountUpload(main, _params, { signal }) {
     }
   });
 
-  function showUploadError(error) {
-    problemBox.append(errorBox(error, { heading: error.status ? `The upload was refused: ${error.title}` : undefined }));
+  function showUploadError(error, box = problemBox, refused = "The upload was refused") {
+    box.append(errorBox(error, { heading: error.status ? `${refused}: ${error.title}` : undefined }));
     const fields = error.errors || [];
     settings.showErrors(fields);
     for (const problem of fields) {
@@ -274,11 +442,12 @@ export async function mountUpload(main, _params, { signal }) {
     if (!fields.length && error.status >= 400 && /file|format|mesh|STL|empty/i.test(error.detail)) {
       fileError.textContent = error.detail;
     }
-    problemBox.querySelector(".problem").focus?.();
+    box.querySelector(".problem").focus?.();
   }
 
   return () => {
     previewToken++;
+    if (previewRun) previewRun.abort();
     if (orientView) orientView.dispose();
   };
 }
@@ -293,11 +462,8 @@ async function showOrientation(existing, canvas, parsed, choice) {
   }
   const view = existing || new module.OrientView(canvas);
   view.show(parsed);
-  const automatic = choice !== "none" && choice !== "rotate";
-  return {
-    view,
-    note: automatic
-      ? "Shown as in the file; slicing turns it to the direction the preset scores best."
-      : "Shown as it will be placed on the bed.",
-  };
+  let note = "Shown as it will be placed on the bed.";
+  if (choice === "previewed") note = "Shown as the preset turns it and places it on the bed: the orientation Slice prints.";
+  else if (automatic(choice)) note = "Shown as in the file; slicing turns it to the direction the preset scores best (Preview orientation shows it).";
+  return { view, note };
 }

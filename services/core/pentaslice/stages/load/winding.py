@@ -15,9 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
+from pentaslice.geometry.components import connected_components
 from pentaslice.geometry.types import FloatArray, IntArray
 from pentaslice.stages.load.arrays import chunks, sort_keys
 
@@ -136,15 +135,10 @@ def _relative_orientation(topology: EdgeTopology, count: int) -> tuple[IntArray,
     first, second = topology.pair_faces[:, 0], topology.pair_faces[:, 1]
     disagree = topology.pair_same_direction
     agree = ~disagree
-    # int8 weights and int32 indices keep the graph small; scipy's graph routines use int32 anyway.
-    graph = coo_matrix((np.ones(int(agree.sum()), np.int8), (first[agree], second[agree])), shape=(count, count))
+    patches, patch = connected_components(count, first[agree], second[agree])
     del agree
-    patches, patch = connected_components(graph, directed=False)
-    del graph
     a, b = patch[first[disagree]], patch[second[disagree]]
-    rows, cols = np.concatenate([a, a + patches]), np.concatenate([b + patches, b])
-    doubled = coo_matrix((np.ones(len(rows), np.int8), (rows, cols)), shape=(2 * patches, 2 * patches))
-    _, labels = connected_components(doubled, directed=False)
+    _, labels = connected_components(2 * patches, np.concatenate([a, a + patches]), np.concatenate([b + patches, b]))
     as_stored, flipped = labels[patch], labels[patch + patches]
     del patch
     body_label = np.minimum(as_stored, flipped)

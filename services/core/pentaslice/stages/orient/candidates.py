@@ -11,12 +11,44 @@ _SUBDIVISIONS = {12: 0, 42: 1, 162: 2, 642: 3}
 _SAME_DIRECTION_COS = float(np.cos(np.radians(0.25)))
 
 
-def uniform_directions(count: int) -> FloatArray:
-    """(count, 3) float64 unit vectors: the vertices of an icosahedron subdivided to ``count`` (12, 42, 162, 642)."""
-    import trimesh  # here, not at the top: trimesh costs 0.3 s of start-up that most slices never need
+_A, _B = 0.5257311121191336, 0.85065080835204  # 1 / sqrt(1 + phi^2), phi / sqrt(1 + phi^2)
+_ICOSAHEDRON = np.array(
+    [[-_A, _B, 0], [_A, _B, 0], [-_A, -_B, 0], [_A, -_B, 0], [0, -_A, _B], [0, _A, _B],
+     [0, -_A, -_B], [0, _A, -_B], [_B, 0, -_A], [_B, 0, _A], [-_B, 0, -_A], [-_B, 0, _A]],
+    dtype=np.float64,
+)  # fmt: skip
+_ICOSAHEDRON_FACES = np.array(
+    [[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4], [11, 10, 2], [10, 7, 6],
+     [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10],
+     [8, 6, 7], [9, 8, 1]],
+    dtype=np.int64,
+)  # fmt: skip
 
-    vertices = trimesh.creation.icosphere(subdivisions=_SUBDIVISIONS[count]).vertices
+
+def uniform_directions(count: int) -> FloatArray:
+    """(count, 3) float64 unit vectors: the vertices of an icosahedron subdivided to ``count`` (12, 42, 162, 642).
+
+    Each round puts a vertex at the middle of every edge, pushed out onto the sphere, in the order
+    trimesh's ``icosphere`` makes them (a test holds the two equal), without importing trimesh and the
+    scipy it brings (0.7 s of start-up).
+    """
+    vertices, faces = _ICOSAHEDRON, _ICOSAHEDRON_FACES
+    for _ in range(_SUBDIVISIONS[count]):
+        edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+        _, first, inverse = np.unique(edges[:, 1] * (len(vertices) + 1) + edges[:, 0], True, True)
+        middle = inverse.reshape(-1, 3) + len(vertices)
+        a, b, c = faces.T
+        ab, bc, ca = middle.T
+        faces = np.column_stack([a, ab, ca, ab, b, bc, ca, bc, c, ab, bc, ca]).reshape(-1, 3)
+        vertices = _onto_sphere(np.vstack([vertices, vertices[edges[first]].mean(axis=1)]))
     return np.asarray(vertices / np.linalg.norm(vertices, axis=1, keepdims=True), dtype=np.float64)
+
+
+def _onto_sphere(vertices: FloatArray) -> FloatArray:
+    """Push points out onto the unit sphere, rounding as trimesh does (so the directions are the same bits)."""
+    radius = np.sqrt(np.dot(vertices**2, [1.0, 1.0, 1.0]))
+    out: FloatArray = vertices + (vertices / radius[:, None]) * (1.0 - radius)[:, None]
+    return out
 
 
 def spacing_rad(count: int) -> float:

@@ -7,8 +7,8 @@ from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial import ConvexHull, QhullError
 
+from pentaslice.geometry.hulls import convex_hull_2d, convex_hull_3d
 from pentaslice.geometry.raycast import (
     GridHits,
     cast_grid,
@@ -75,17 +75,16 @@ def mesh_facts(mesh: Mesh, ray_grid_cells: int) -> MeshFacts:
     if not volume > 0:
         raise MeshError("the model encloses no volume (open or inside-out surface), so it cannot be oriented")
     centre = (tetra[:, None] * corners.mean(axis=1)).sum(axis=0) * 0.75 / volume
-    try:
-        hull = ConvexHull(mesh.vertices)
-    except QhullError:
-        raise MeshError("the model is flat (no convex hull), so it cannot be oriented") from None
+    hull = convex_hull_3d(mesh.vertices)
+    if hull is None:
+        raise MeshError("the model is flat (no convex hull), so it cannot be oriented")
     diameter = float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]))
     cell = diameter / ray_grid_cells
     normals, double_area, centroids = _face_geometry(corners)
     # Details finer than half a ray spacing cannot change the cast; dropping them makes the cast
     # several times faster on finely tessellated parts. The per-face objectives use every face.
     cast_vertices, cast_faces, source = cluster_mesh(mesh.vertices, mesh.faces, cell / 2.0)
-    hull_normals, hull_double_area, _ = _face_geometry(mesh.vertices[hull.simplices])
+    hull_normals, hull_double_area, _ = _face_geometry(hull.corners[hull.triangles])
     flat_normals, flat_areas = flat_faces(normals, double_area / 2.0, _FLAT_FACES)
     return MeshFacts(
         normals=normals.astype(np.float32),
@@ -94,7 +93,7 @@ def mesh_facts(mesh: Mesh, ray_grid_cells: int) -> MeshFacts:
         cast_vertices=cast_vertices,
         cast_faces=cast_faces,
         cast_normals=normals[source],
-        hull_points=mesh.vertices[hull.vertices],
+        hull_points=hull.corners,
         hull_normals=hull_normals,
         hull_areas=hull_double_area / 2.0,
         centre_of_mass=centre,
@@ -269,15 +268,14 @@ def _stability(
     plane = np.vstack([np.column_stack([on_bed @ u, on_bed @ v]), footprint])
     if len(plane) < 3:
         return -1.0
-    try:
-        hull = ConvexHull(plane)
-    except QhullError:
+    hull = convex_hull_2d(plane)
+    if hull is None:
         return -1.0  # collinear contact: the part rests on a line
-    radius = float(np.sqrt(hull.volume / np.pi))
+    radius = float(np.sqrt(hull.area_mm2 / np.pi))
     if radius < 1e-6 * facts.diameter_mm:
         return -1.0
     com = np.array([facts.centre_of_mass @ u, facts.centre_of_mass @ v])
-    depth = -float(np.max(hull.equations[:, :2] @ com + hull.equations[:, 2]))
+    depth = -float(np.max(hull.signed_distances(com)))
     return depth / radius
 
 

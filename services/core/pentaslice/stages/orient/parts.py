@@ -6,9 +6,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.spatial import ConvexHull, QhullError
-from scipy.spatial.transform import Rotation
 
+from pentaslice.geometry.hulls import convex_hull_2d
+from pentaslice.geometry.rotations import euler_xyz_deg, euler_xyz_matrix
 from pentaslice.geometry.types import FloatArray, Mesh
 from pentaslice.model import LoadedModel, LoadedParts, ModelPart
 from pentaslice.placement import place_parts
@@ -80,7 +80,7 @@ def _rotation(
     part: ModelPart, settings: OrientSettings, layer_height_mm: float, overhang_angle_deg: float, supported: bool
 ) -> tuple[FloatArray, dict[str, Any]]:
     if settings.rotate_deg is not None:
-        matrix = Rotation.from_euler("xyz", settings.rotate_deg, degrees=True).as_matrix()
+        matrix = euler_xyz_matrix(settings.rotate_deg)
         return matrix, {"mode": "rotate", "direction": _direction(matrix)}
     if settings.mode == "none":
         return np.eye(3), {"mode": "none", "direction": [0.0, 0.0, 1.0]}
@@ -117,8 +117,10 @@ def _rotated(mesh: Mesh, rotation: FloatArray) -> Mesh:
 def _euler_deg(rotation: FloatArray) -> tuple[float, float, float]:
     if np.allclose(rotation, np.eye(3)):
         return (0.0, 0.0, 0.0)
-    x, y, z = Rotation.from_matrix(rotation).as_euler("xyz", degrees=True)
-    return (round(float(x), 4), round(float(y), 4), round(float(z), 4))
+    # 1e-10 degree: fed back as orient.rotate_deg the turn places a 1 m part to 2e-12 mm of where the
+    # automatic choice put it (the orientation preview relies on it), and float noise stays out.
+    x, y, z = euler_xyz_deg(rotation)
+    return (round(float(x), 10) + 0.0, round(float(y), 10) + 0.0, round(float(z), 10) + 0.0)
 
 
 def _footprint(mesh: Mesh, first_layer_mm: float) -> tuple[float, bool]:
@@ -127,14 +129,13 @@ def _footprint(mesh: Mesh, first_layer_mm: float) -> tuple[float, bool]:
     low = mesh.vertices[mesh.vertices[:, 2] - mesh.bounds[0, 2] <= first_layer_mm, :2]
     if len(low) < 3:
         return 0.0, False
-    try:
-        hull = ConvexHull(low)
-    except QhullError:
+    hull = convex_hull_2d(low)
+    if hull is None:
         return 0.0, False  # the contact is a line
     corners = mesh.triangles
     tetra = np.einsum("ij,ij->i", corners[:, 0], np.cross(corners[:, 1], corners[:, 2])) / 6.0
     volume = float(tetra.sum())
     if not volume > 0:
-        return float(hull.volume), True  # not a closed solid: the loader has warned
+        return hull.area_mm2, True  # not a closed solid: the loader has warned
     centre = (tetra[:, None] * corners.mean(axis=1)).sum(axis=0) * 0.75 / volume
-    return float(hull.volume), bool(np.all(hull.equations[:, :2] @ centre[:2] + hull.equations[:, 2] <= 1e-9))
+    return hull.area_mm2, bool(np.all(hull.signed_distances(centre[:2]) <= 1e-9))

@@ -13,7 +13,6 @@ from dataclasses import dataclass
 import manifold3d as mf
 import numpy as np
 import shapely
-from scipy.spatial import Delaunay
 
 from pentaslice.geometry.types import FloatArray
 from pentaslice.stages.paths.sections import inset, parts, rings, to_shapely
@@ -76,6 +75,9 @@ def _medial_edges(regions: list[mf.CrossSection], step_mm: float) -> tuple[Float
     The Voronoi edges are built as the duals of Delaunay edges (circumcentre to circumcentre of the
     two triangles sharing an edge), which is several times faster than qhull's own Voronoi.
     """
+    # Imported here: scipy costs some 0.4 s of a cold start, and only layers with gaps get here.
+    from scipy.spatial import Delaunay
+
     pts, region_id, ring_id, index = _samples(regions, step_mm)
     if len(pts) < 4:
         return np.zeros((0, 2, 2)), np.zeros(0, dtype=np.int64)

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import replace
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
 
 import manifold3d as mf
 import numpy as np
@@ -14,12 +14,13 @@ from pentaslice.layers import Layer, LayerCover, LayerStack
 from pentaslice.stages.paths.bridges import bridge_lines, island_bridges
 from pentaslice.stages.paths.infill import Owned, infill_lines, skin_lines
 from pentaslice.stages.paths.island import IslandPlan, plan_island
+from pentaslice.stages.paths.layer_pool import in_order
 from pentaslice.stages.paths.moves import LayerFrame, layer_moves, outline_edges
 from pentaslice.stages.paths.ordering import Piece, order_pieces
 from pentaslice.stages.paths.sections import area_section, inset, parts, rings
 from pentaslice.stages.paths.skins import SparseMask, sparse_masks
 from pentaslice.stages.paths.spacing import line_spacing_mm
-from pentaslice.stages.paths.support import order_support, plan_support
+from pentaslice.stages.paths.support import SupportLayer, order_support, plan_support
 from pentaslice.stages.paths.tally import ThinTally
 from pentaslice.toolpaths import LayerPlan, Role, Toolpaths
 from pentaslice_contracts.settings import PathSettings, SupportSettings
@@ -150,7 +151,7 @@ def _order_island(
 
 
 def _island_groups(
-    island: IslandPlan, skin: list[Piece], infill: list[Piece], s: PathSettings
+    island: _Walled, skin: list[Piece], infill: list[Piece], s: PathSettings
 ) -> list[tuple[list[Piece], str]]:
     """Walls (inner first unless ``outer_wall_first``), then gap fill, skin and infill."""
     levels = island.wall_levels if s.outer_wall_first else island.wall_levels[::-1]
@@ -183,7 +184,7 @@ def _nearest_island(outlines: list[FloatArray], boxes: FloatArray, left: np.ndar
 
 
 def _order_layer(
-    islands: list[IslandPlan],
+    islands: Sequence[_Walled],
     skin: list[list[Piece]],
     infill: list[list[Piece]],
     position: FloatArray | None,
@@ -204,33 +205,70 @@ def _order_layer(
     return out, position
 
 
-def _plan_layer(
+@dataclass(frozen=True)
+class _Walled:
+    """What ordering needs of one island: where it is, its walls and its gap fill."""
+
+    outline: FloatArray
+    wall_levels: tuple[tuple[Piece, ...], ...]
+    gap_fill: tuple[Piece, ...]
+
+
+@dataclass(frozen=True)
+class _LayerPieces:
+    """Layer ``n``'s extrusions before ordering: everything that does not depend on where the nozzle
+    comes from, so layers can be worked out in any order (and in other processes)."""
+
+    islands: tuple[_Walled, ...]
+    skin: list[list[Piece]]
+    infill: list[list[Piece]]
+    held: SupportLayer
+    walls: FloatArray
+    """(e, 2, 2) float64 mm: the island and support outlines, which a travel crosses like a wall."""
+    thin_regions: int
+
+
+def _layer_pieces(
     n: int,
     layer: Layer,
     section: mf.CrossSection,
     mask: SparseMask,
-    position: FloatArray | None,
     s: PathSettings,
     support: SupportSettings | None,
     simplify_mm: float,
     below: _Under | None,
     on_bed: bool,
-) -> tuple[LayerPlan, FloatArray | None, int]:
-    """Layer ``n``: its support first, then the part's islands (see ``plan_paths``)."""
-    width = s.first_layer_line_width_mm if n == 0 and on_bed else s.line_width_mm
+) -> _LayerPieces:
+    """Layer ``n``'s walls, skins, infill and support (see ``plan_paths``)."""
+    width = _width(n, on_bed, s)
     spacing = line_spacing_mm(width, layer.height_mm)
     islands = [plan_island(part, mask, width, spacing, s) for part in parts(section)]
     if below is not None:
         islands = _with_bridges(islands, n, below, width, spacing, s)
     skin, infill = _fill_pieces(islands, layer.index, width, spacing, s)
     held = plan_support(layer, width, s, support, simplify_mm)
-    under, here = order_support(held, position)
-    ordered, _ = _order_layer(islands, skin, infill, here, s)
-    # support outlines count as walls too: a travel across them retracts like one across the part
-    frame = LayerFrame(layer.z_mm, layer.height_mm, outline_edges(rings(section) + list(held.outline)))
-    moves, end = layer_moves(under + ordered, frame, position, s)
-    plan = LayerPlan(layer.index, layer.z_mm, layer.height_mm, moves)
-    return plan, end, sum(i.thin_regions for i in islands)
+    return _LayerPieces(
+        tuple(_Walled(i.outline, i.wall_levels, i.gap_fill) for i in islands),
+        skin,
+        infill,
+        held,
+        outline_edges(rings(section) + list(held.outline)),
+        sum(i.thin_regions for i in islands),
+    )
+
+
+def _ordered_layer(
+    pieces: _LayerPieces, layer: Layer, position: FloatArray | None, s: PathSettings
+) -> tuple[LayerPlan, FloatArray | None]:
+    """The layer's support first, then its islands, nearest first from where the last layer ended."""
+    under, here = order_support(pieces.held, position)
+    ordered, _ = _order_layer(pieces.islands, pieces.skin, pieces.infill, here, s)
+    moves, end = layer_moves(under + ordered, LayerFrame(layer.z_mm, layer.height_mm, pieces.walls), position, s)
+    return LayerPlan(layer.index, layer.z_mm, layer.height_mm, moves), end
+
+
+def _width(n: int, on_bed: bool, s: PathSettings) -> float:
+    return s.first_layer_line_width_mm if n == 0 and on_bed else s.line_width_mm
 
 
 def _masks(coarse: list[mf.CrossSection], cover: LayerCover | None, s: PathSettings) -> list[SparseMask]:
@@ -251,6 +289,7 @@ def plan_paths(
     bridges: bool = True,
     cover: LayerCover | None = None,
     on_bed: bool = True,
+    workers: int = 1,
 ) -> Toolpaths:
     """Ordered extrusions and travels for every layer of ``stack``.
 
@@ -266,22 +305,26 @@ def plan_paths(
     With ``cover`` (a five-axis component), skins follow the whole part's sections instead of the
     stack's own, so faces another component will cover stay sparse. ``on_bed``: the first layer lies on
     the bed (first-layer line width); a component standing on another one prints it like any layer.
-    ``progress`` is called with the fraction of layers done (0..1].
+    ``progress`` is called with the fraction of layers done (0..1]. ``workers`` > 1: the layers'
+    pieces are worked out by that many forked processes (see ``layer_pool``); the result is the same.
     """
     sections = [area_section(layer.area, tol.simplify_mm) for layer in stack.layers]
     coarse = [section.simplify(MASK_SIMPLIFY_MM) for section in sections]
     masks = _masks(coarse, cover, settings)
     below = _Under(stack, coarse, support) if bridges else None
+    layers = stack.layers
+
+    def pieces_of(n: int) -> _LayerPieces:
+        return _layer_pieces(n, layers[n], sections[n], masks[n], settings, support, tol.simplify_mm, below, on_bed)
+
     tally = ThinTally()
     plans: list[LayerPlan] = []
     position: FloatArray | None = None
-    for n, layer in enumerate(stack.layers):
-        plan, position, thin = _plan_layer(
-            n, layer, sections[n], masks[n], position, settings, support, tol.simplify_mm, below, on_bed
-        )
+    # Ordering needs the previous layer's end, so only it runs in sequence, here, as the layers' pieces come.
+    for n, pieces in enumerate(in_order(pieces_of, len(layers), workers)):
+        plan, position = _ordered_layer(pieces, layers[n], position, settings)
         plans.append(plan)
-        width = settings.first_layer_line_width_mm if n == 0 and on_bed else settings.line_width_mm
-        tally.add(layer.index, thin, width)
+        tally.add(layers[n].index, pieces.thin_regions, _width(n, on_bed, settings))
         if progress is not None:
-            progress((n + 1) / len(stack.layers))
+            progress((n + 1) / len(layers))
     return Toolpaths(tuple(plans), tuple(tally.warnings(settings.gap_fill)))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from pentaslice.geometry.grids import dilate_8, label_8, max_8, within_distance
 from pentaslice.geometry.raycast import SortedHits
 from pentaslice.stages.supports.hits import Entries, inside_part
 from pentaslice_contracts.settings import SupportSettings
@@ -13,7 +14,6 @@ _FLAT_DEG = 10.0
 in one layer, and a sloped ceiling would need them at several heights."""
 _ENCLOSED_SHARE = 0.9
 """A span whose rim rests on the part for at least this share is held all round (a roof over a hole)."""
-_EIGHT = np.ones((3, 3), dtype=bool)
 
 
 def bridged_entries(
@@ -31,8 +31,6 @@ def bridged_entries(
     flat = np.flatnonzero(entries.normal_z < -np.cos(np.radians(_FLAT_DEG)))
     if len(flat) == 0:
         return bridged
-    from scipy import ndimage  # here, not at the top: scipy.ndimage costs 0.1 s of start-up, supported parts only
-
     columns = hits.grid.columns
     cell = hits.grid.cell_mm
     # Rounded, not floored: flat ceilings sit on layer boundaries, where float noise would split them.
@@ -47,8 +45,8 @@ def bridged_entries(
         shape = (int(row.max()) - r0 + pad + 1, int(col.max()) - c0 + pad + 1)
         span = np.zeros(shape, dtype=bool)
         span[row - r0, col - c0] = True
-        labels, count = ndimage.label(span, structure=_EIGHT)
-        rim = ndimage.binary_dilation(span, structure=_EIGHT) & ~span
+        labels, count = label_8(span)
+        rim = dilate_8(span) & ~span
         rim_row, rim_col = np.nonzero(rim)
         rim_ray = (rim_row + r0) * columns + (rim_col + c0)
         valid = (rim_row + r0 >= 0) & (rim_col + c0 >= 0) & (rim_col + c0 < columns)
@@ -64,22 +62,19 @@ def bridged_entries(
 
 def _bridgeable(labels: np.ndarray, count: int, rim: np.ndarray, anchors: np.ndarray, max_cells: float) -> np.ndarray:
     """(count + 1,) bool by span label (label 0, no span, is False)."""
-    from scipy import ndimage  # see bridged_entries
-
     ok = np.zeros(count + 1, dtype=bool)
     if not anchors.any():
         return ok
     # Which span each rim cell belongs to: the label of a neighbouring span cell.
-    owner = ndimage.grey_dilation(labels, footprint=_EIGHT)
-    index = np.arange(1, count + 1)
-    rim_cells = ndimage.sum(rim, owner * rim, index)
-    held_cells = ndimage.sum(anchors, owner * anchors, index)
-    anchor_labels, _ = ndimage.label(anchors, structure=_EIGHT)
+    owner = max_8(labels)
+    rim_cells = np.bincount(owner[rim], minlength=count + 1)[1:]
+    held_cells = np.bincount(owner[anchors], minlength=count + 1)[1:]
+    anchor_labels, _ = label_8(anchors)
     pairs = np.unique(np.column_stack([owner[anchors], anchor_labels[anchors]]), axis=0)
     separate = np.bincount(pairs[:, 0], minlength=count + 1)[1:]
-    reach = ndimage.distance_transform_edt(~anchors)
-    farthest = ndimage.maximum(reach, labels, index)
-    held_twice = (separate >= 2) | (held_cells >= _ENCLOSED_SHARE * np.maximum(rim_cells, 1))
     # A cell short of half the length: a span right at the limit is supported, not gambled on.
-    ok[1:] = held_twice & (np.asarray(farthest) <= max_cells / 2.0 - 1.0)
+    near = within_distance(anchors, max_cells / 2.0 - 1.0)
+    too_far = np.bincount(labels[~near], minlength=count + 1)[1:]
+    held_twice = (separate >= 2) | (held_cells >= _ENCLOSED_SHARE * np.maximum(rim_cells, 1))
+    ok[1:] = held_twice & (too_far == 0)
     return ok
