@@ -254,3 +254,43 @@ def test_a_supported_planar_slice_imports_no_scipy(tmp_path: Path) -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip().splitlines()[-1] == "[]"
     assert (tmp_path / "t.gcode").stat().st_size > 0
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.integers(4, 400), st.integers(0, 2**32 - 1))
+def test_gap_fill_delaunay_is_qhulls_on_points_in_general_position(count: int, seed: int) -> None:
+    """Random points have one Delaunay triangulation: GEOS's triangles and their neighbours are qhull's."""
+    from scipy.spatial import Delaunay
+
+    from pentaslice.stages.paths.gapfill import _delaunay
+
+    pts = np.random.default_rng(seed).uniform(-20.0, 20.0, (count, 2))
+    simplices, neighbours = _delaunay(pts)
+    qhull = Delaunay(pts)
+
+    def triangles(s: np.ndarray) -> set[tuple[int, ...]]:
+        return {tuple(sorted(t)) for t in s.tolist()}
+
+    assert triangles(simplices) == triangles(qhull.simplices)
+    for t in range(len(simplices)):  # across the edge opposite each corner: the triangle sharing that edge
+        for k in range(3):
+            n = int(neighbours[t, k])
+            edge = {int(simplices[t, (k + 1) % 3]), int(simplices[t, (k + 2) % 3])}
+            if n >= 0:
+                assert edge <= set(simplices[n].tolist()) and n != t
+    assert int((neighbours < 0).sum()) == int((qhull.neighbors < 0).sum())
+
+
+def test_gap_fill_delaunay_on_a_grid_is_a_valid_triangulation() -> None:
+    """Samples along straight edges are cocircular by the four: any valid triangulation will do, each edge
+    shared by at most two triangles and the triangles tiling the hull."""
+    from pentaslice.stages.paths.gapfill import _delaunay
+
+    xs, ys = np.meshgrid(np.arange(12) * 0.1, np.arange(5) * 0.1)
+    pts = np.column_stack([xs.ravel(), ys.ravel()])
+    simplices, neighbours = _delaunay(pts)
+    corners = pts[simplices]
+    u, v = corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]
+    area = 0.5 * np.abs(u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]).sum()
+    assert area == pytest.approx(1.1 * 0.4)
+    assert int((neighbours < 0).sum()) == 2 * (11 + 4)  # one open edge per hull segment

@@ -14,7 +14,7 @@ import manifold3d as mf
 import numpy as np
 import shapely
 
-from pentaslice.geometry.types import FloatArray
+from pentaslice.geometry.types import FloatArray, IntArray
 from pentaslice.stages.paths.sections import inset, parts, rings, to_shapely
 
 
@@ -75,21 +75,19 @@ def _medial_edges(regions: list[mf.CrossSection], step_mm: float) -> tuple[Float
     The Voronoi edges are built as the duals of Delaunay edges (circumcentre to circumcentre of the
     two triangles sharing an edge), which is several times faster than qhull's own Voronoi.
     """
-    # Imported here: scipy costs some 0.4 s of a cold start, and only layers with gaps get here.
-    from scipy.spatial import Delaunay
-
     pts, region_id, ring_id, index = _samples(regions, step_mm)
     if len(pts) < 4:
         return np.zeros((0, 2, 2)), np.zeros(0, dtype=np.int64)
     origin = pts.mean(axis=0)
-    tri = Delaunay(pts - origin)
-    centres, ok = _circumcentres(tri.points[tri.simplices])
-    t = np.repeat(np.arange(len(tri.simplices)), 3)
-    k = np.tile(np.arange(3), len(tri.simplices))
-    other = tri.neighbors.ravel()
+    pts = pts - origin
+    simplices, neighbours = _delaunay(pts)
+    centres, ok = _circumcentres(pts[simplices])
+    t = np.repeat(np.arange(len(simplices)), 3)
+    k = np.tile(np.arange(3), len(simplices))
+    other = neighbours.ravel()
     pair = (other > t) & ok[t] & ok[np.maximum(other, 0)]
     t, k, other = t[pair], k[pair], other[pair]
-    p, q = tri.simplices[t, (k + 1) % 3], tri.simplices[t, (k + 2) % 3]
+    p, q = simplices[t, (k + 1) % 3], simplices[t, (k + 2) % 3]
     ring_size = np.bincount(ring_id)[ring_id[p]]
     apart = np.abs(index[p] - index[q])
     apart = np.minimum(apart, ring_size - apart)
@@ -98,6 +96,33 @@ def _medial_edges(regions: list[mf.CrossSection], step_mm: float) -> tuple[Float
     owner = region_id[p[keep]]
     inside = shapely.contains_xy(to_shapely(_union(regions)), segs.reshape(-1, 2)).reshape(-1, 2).all(axis=1)
     return segs[inside], owner[inside]
+
+
+def _delaunay(pts: FloatArray) -> tuple[IntArray, IntArray]:
+    """GEOS's Delaunay triangulation of ``pts`` ((n, 2), distinct): (m, 3) corner indices, and (m, 3)
+    the triangle across the edge opposite each corner (-1 on the hull).
+
+    GEOS rather than qhull: scipy's import alone costs 0.4 s of start-up, in every process that plans
+    a layer with gaps. GEOS hands the triangles back as polygons of the input coordinates, which are
+    matched to their indices exactly.
+    """
+    triangles = shapely.get_parts(shapely.delaunay_triangles(shapely.multipoints(pts)))
+    corners = shapely.get_coordinates(triangles).reshape(-1, 4, 2)[:, :3].reshape(-1, 2)
+    count = len(pts)
+    _, group = np.unique(np.concatenate([pts, corners]), axis=0, return_inverse=True)
+    group = group.reshape(-1)
+    point_of = np.empty(int(group.max()) + 1, dtype=np.int64)
+    point_of[group[:count]] = np.arange(count)
+    index = point_of[group[count:]]
+    simplices = index.reshape(-1, 3)
+    a, b = simplices[:, [1, 2, 0]].ravel(), simplices[:, [2, 0, 1]].ravel()
+    edge = np.minimum(a, b) * count + np.maximum(a, b)
+    by_edge = np.argsort(edge, kind="stable")
+    same = np.flatnonzero(edge[by_edge][1:] == edge[by_edge][:-1])
+    neighbours = np.full(len(edge), -1, dtype=np.int64)
+    first, second = by_edge[same], by_edge[same + 1]
+    neighbours[first], neighbours[second] = second // 3, first // 3
+    return simplices, neighbours.reshape(-1, 3)
 
 
 def _union(regions: list[mf.CrossSection]) -> mf.CrossSection:
