@@ -18,12 +18,22 @@ from pentaslice_contracts import PrinterProfile, Settings
 
 def support_filament_mm(toolpaths: Toolpaths, settings: Settings, profile: PrinterProfile) -> float:
     """Filament the support extrusions take, as the G-code writer meters it (bead volume / filament area)."""
-    volume = sum(
-        move.length_mm * bead_area_mm2(move.width_mm, move.height_mm)
+    support = [
+        move
         for plan in toolpaths.layers
         for move in plan.moves
         if isinstance(move, Extrusion) and move.role in (Role.SUPPORT, Role.SUPPORT_INTERFACE)
-    )
+    ]
+    if not support:
+        return 0.0
+    # Every support extrusion's length in one pass (a big support has tens of thousands of them).
+    points = np.concatenate([move.points for move in support])
+    steps = np.append(np.linalg.norm(np.diff(points, axis=0), axis=1), 0.0)
+    first = np.cumsum([0] + [len(move.points) for move in support[:-1]])
+    lengths = np.add.reduceat(steps, first)
+    lengths[:-1] -= steps[first[1:] - 1]  # the step from one extrusion's end to the next one's start
+    areas = np.array([bead_area_mm2(move.width_mm, move.height_mm) for move in support])
+    volume = float(lengths @ areas)
     filament_area = float(np.pi) * (profile.filament_diameter_mm / 2.0) ** 2
     return volume * settings.gcode.extrusion_multiplier_ratio / filament_area
 
