@@ -224,11 +224,12 @@ def _face_extent(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
 @settings(max_examples=200, deadline=None)
 @given(st.integers(1, 60), st.randoms(use_true_random=False))
 def test_chain_labelling_matches_scipy_on_paths_and_rings(k: int, rnd: object) -> None:
-    """_lowest_in_chain labels the segment graph (paths and rings) as scipy's weak components do."""
+    """The segment graph of a section (paths and rings, each segment at most one successor) is labelled
+    as scipy's weak components label it."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
-    from pentaslice.stages.slicing.sections import _lowest_in_chain
+    from pentaslice.geometry.components import connected_components as ours
 
     order = list(range(k))
     rnd.shuffle(order)  # type: ignore[attr-defined]
@@ -243,12 +244,8 @@ def test_chain_labelling_matches_scipy_on_paths_and_rings(k: int, rnd: object) -
             nxt[piece[-1]] = piece[0]
         i += size
     has = nxt >= 0
-    prv = np.full(k, -1, dtype=np.int64)
-    prv[nxt[has]] = np.flatnonzero(has)
-    lowest = _lowest_in_chain(prv, _lowest_in_chain(nxt, np.arange(k, dtype=np.int64)))
+    count, labels = ours(k, np.flatnonzero(has), nxt[has])
     graph = coo_matrix((np.ones(int(has.sum())), (np.flatnonzero(has), nxt[has])), shape=(k, k))
     n_comp, label = connected_components(graph, directed=True, connection="weak")
-    assert len(np.unique(lowest)) == n_comp
-    for comp in range(n_comp):
-        members = np.flatnonzero(label == comp)
-        assert (lowest[members] == members.min()).all()
+    assert count == n_comp
+    assert np.array_equal(labels, label)

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from pentaslice.geometry.components import connected_components
 from pentaslice.geometry.tolerance import Tolerance
 from pentaslice.geometry.types import FloatArray, IntArray, Mesh
 from pentaslice.model import MeshRepairs
@@ -114,18 +115,14 @@ def _merge_near(vertices: FloatArray, merge_mm: float) -> tuple[IntArray, IntArr
     identity = np.arange(len(vertices))
     if merge_mm <= 0 or len(vertices) < 2:
         return identity, identity
-    # Here, not at the top: scipy.spatial and scipy.sparse cost 0.4 s of start-up, and only meshes
-    # with open edges come this way.
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
+    # Here, not at the top: scipy.spatial costs 0.4 s of start-up, and only meshes with open edges come this way.
     from scipy.spatial import cKDTree
 
     # A k-d tree finds pairs across grid-cell borders that rounding coordinates would miss.
     pairs = cKDTree(vertices, balanced_tree=False, compact_nodes=False).query_pairs(merge_mm, output_type="ndarray")
     if len(pairs) == 0:
         return identity, identity
-    graph = coo_matrix((np.ones(len(pairs), np.int8), (pairs[:, 0], pairs[:, 1])), shape=(len(vertices),) * 2)
-    _, labels = connected_components(graph, directed=False)
+    _, labels = connected_components(len(vertices), pairs[:, 0], pairs[:, 1])
     _, keep = np.unique(labels, return_index=True)
     keep, labels = number_by_first(keep.astype(np.int64), labels.astype(np.int64))
     return labels, keep

@@ -15,6 +15,7 @@ from itertools import pairwise
 import numpy as np
 from numpy.typing import NDArray
 
+from pentaslice.geometry.components import connected_components
 from pentaslice.geometry.types import FloatArray, IntArray, Mesh
 
 # Edge k of a face runs from corner k to corner k + 1.
@@ -153,30 +154,6 @@ def _rank_to_tail(nxt: IntArray) -> IntArray:
     return dist
 
 
-def _lowest_in_chain(link: IntArray, values: IntArray) -> IntArray:
-    """(k,) int64: the least of ``values`` over each node and every node it reaches along ``link``.
-
-    The segments form paths and rings (a node has at most one successor and one predecessor), so
-    pointer jumping finds it in log2(longest chain) rounds; a ring is done once a round changes
-    nothing (the least of a window then equals the least of twice that window, hence of the ring).
-    It stands in for scipy's connected_components, whose import alone costs 0.3 s of start-up.
-    """
-    best = values.copy()
-    jump = link.copy()
-    live = np.flatnonzero(jump >= 0)
-    while len(live):
-        target = jump[live]
-        reached = np.minimum(best[live], best[target])
-        changed = reached != best[live]
-        best[live] = reached
-        jump[live] = jump[target]
-        ended = jump[live] < 0
-        if not changed.any() and not ended.any():
-            break  # only rings are left, and each node already holds its ring's least value
-        live = live[~ended]
-    return best
-
-
 def link_sections(mesh: Mesh, planes: FloatArray) -> Chains:
     """Cut ``mesh`` with the planes z = planes[i] ((n,) float64 mm, increasing) and link the cuts.
 
@@ -216,10 +193,8 @@ def _link(points: FloatArray, start_key: IntArray, end_key: IntArray, plane: Int
     has_next = nxt >= 0
     prv = np.full(k, -1, dtype=np.int64)
     prv[nxt[has_next]] = np.flatnonzero(has_next)
-    lowest = _lowest_in_chain(prv, _lowest_in_chain(nxt, np.arange(k, dtype=np.int64)))
-    root, label = np.unique(lowest, return_inverse=True)
-    label = label.reshape(-1)
-    n_comp = len(root)
+    n_comp, label = connected_components(k, np.flatnonzero(has_next), nxt[has_next])
+    _, root = np.unique(label, return_index=True)  # components are numbered by their lowest segment
     open_comp = np.zeros(n_comp, dtype=bool)
     open_comp[label[prv < 0]] = True
     # Cut every ring at its lowest-numbered segment so that all chains become paths.
