@@ -86,7 +86,7 @@ def test_branching_parts_print_support_free(name: str) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["y55", "spiral"])
+@pytest.mark.parametrize("name", ["gamma", "y55", "spiral"])
 def test_five_axis_takes_a_fifth_less_material_and_time_than_three_axis_with_supports(name: str) -> None:
     savings = sliced(name)[0].report["baseline"]["savings"]
     assert savings["material_vs_supports_ratio"] <= 0.8, savings
@@ -94,7 +94,7 @@ def test_five_axis_takes_a_fifth_less_material_and_time_than_three_axis_with_sup
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("name", "with_time"), [("y55", True), ("y_shape", True), ("spiral", False)])
+@pytest.mark.parametrize(("name", "with_time"), [("gamma", True), ("y55", True), ("y_shape", True), ("spiral", False)])
 def test_support_free_costs_little_beyond_the_part_itself(name: str, with_time: bool) -> None:
     """Within 10 % of the material (and 15 % of the time) of our 3-axis print with no support at all.
 
@@ -108,8 +108,15 @@ def test_support_free_costs_little_beyond_the_part_itself(name: str, with_time: 
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["y55", "y_shape"])
-@pytest.mark.parametrize("source", ["cloud", "cloud-without-normals"])
+@pytest.mark.parametrize(
+    ("name", "source"),
+    [
+        ("y55", "cloud"),
+        ("y55", "cloud-without-normals"),
+        ("y_shape", "cloud"),
+        ("y_shape", "cloud-without-normals"),
+    ],
+)
 def test_a_noisy_point_cloud_segments_like_the_mesh_and_prints_support_free(name: str, source: str) -> None:
     mesh_report = sliced(name)[0].report
     result, check = sliced(name, source)
@@ -122,6 +129,19 @@ def test_a_noisy_point_cloud_segments_like_the_mesh_and_prints_support_free(name
     assert check.support_mm == 0.0 and report["collisions"]["count"] == 0
     assert check.outer_wall_overhang_mm <= 0.01 * check.outer_wall_mm, check.summary()
     assert check.hanging_mm <= MAX_HANGING_RATIO * check.path_mm, check.summary()
+
+
+@pytest.mark.slow
+def test_the_gamma_arm_is_cut_where_it_leaves_the_post() -> None:
+    """The skeleton cut slides back from where the smoothed skeleton turned to the post's face, and
+    the part moves along the table so that the arm, upright, starts above the tilt axis."""
+    report = sliced("gamma")[0].report
+    arm = next(c for c in report["components"] if c["cut"] == "skeleton")
+    offset = np.array(report["segmentation"]["table_offset_mm"])
+    post_face_x = 100.0 - 26.0 + 12.0  # the part is centred on the table (100, 100): the post spans x 74..86
+    assert post_face_x - 0.2 <= arm["plane_point_mm"][0] - offset[0] <= post_face_x + 1.0, (arm, offset)
+    assert arm["volume_mm3"] == pytest.approx(40 * 12 * 12, rel=0.01)
+    assert offset[0] > 0.0
 
 
 @pytest.mark.slow

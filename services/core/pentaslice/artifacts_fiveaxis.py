@@ -60,6 +60,7 @@ def encode_segmentation(seg: Segmentation) -> bytes:
         "concave_edge_points": seg.concave_edge_points,
         "residual_overhang_mm2": list(seg.residual_overhang_mm2),
         "warnings": list(seg.warnings),
+        "table_offset_mm": list(seg.table_offset_mm),
     }
     return _pack(
         meta,
@@ -90,6 +91,7 @@ def decode_segmentation(data: bytes) -> Segmentation:
         meta["concave_edge_points"],
         tuple(meta["residual_overhang_mm2"]),
         tuple(meta["warnings"]),
+        tuple(meta["table_offset_mm"]),
     )
 
 

@@ -17,10 +17,13 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
+import numpy as np
+
 from pentaslice import __version__, artifacts, artifacts_fiveaxis, report
 from pentaslice.exports import preview
 from pentaslice.fiveaxis.frames import moved_like
 from pentaslice.geometry.tolerance import DEFAULT_TOLERANCE, Tolerance
+from pentaslice.geometry.types import Mesh
 from pentaslice.layers import LayerStack
 from pentaslice.stages.gcode import GcodeProgram, write_gcode
 from pentaslice.stages.gcode.templates import render_template, template_values
@@ -151,21 +154,26 @@ def _place(job: Job, values: Mapping[str, Any], progress: Progress | None) -> di
 
 def _segment(job: Job, values: Mapping[str, Any], progress: Progress | None) -> dict[str, Any]:
     # imported here: segmentation brings scikit-learn, which planar jobs never need
+    from pentaslice.fiveaxis.table_fit import table_offset
+    from pentaslice.kinematics.table_ac import TableAC
     from pentaslice.stages.segment import segment_branches
 
     tilt = job.profile.table.a_max_deg if job.profile.table is not None else 0.0
     model = values["model"]
     name = model.parts[0].name if model.parts else "the part"
     seg = segment_branches(model.mesh, job.settings.fiveaxis, tilt, model.cloud, name)
+    if job.profile.table is not None:
+        seg = seg.moved(table_offset(seg.tree, TableAC.from_profile(job.profile)))
     return {"components": seg, "preview_mesh": preview.component_preview_mesh(seg.tree.components)}
 
 
 def _slice_components(job: Job, values: Mapping[str, Any], progress: Progress | None) -> dict[str, Any]:
     s = job.settings
-    tree = values["components"].tree
-    pieces = slice_components(
-        tree, values["model"].mesh, s.slice, s.path.top_layers, s.path.bottom_layers, job.tol, progress
-    )
+    seg = values["components"]
+    # the components sit where segmentation moved them on the table: the whole part moves with them
+    whole = values["model"].mesh
+    whole = Mesh(whole.vertices + np.asarray(seg.table_offset_mm), whole.faces)
+    pieces = slice_components(seg.tree, whole, s.slice, s.path.top_layers, s.path.bottom_layers, job.tol, progress)
     return {"slices": pieces}
 
 

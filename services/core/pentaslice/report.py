@@ -177,6 +177,7 @@ def fiveaxis_report(values: Mapping[str, Any], seconds: dict[str, float]) -> dic
             "supervoxels": seg.supervoxels,
             "concave_edge_points": seg.concave_edge_points,
             "planes": len(seg.planes),
+            "table_offset_mm": [round(float(v), 3) for v in seg.table_offset_mm],
         },
         **_placement(values, model, seconds),
         "warnings": [*model.warnings, *seg.warnings, *toolpaths.warnings],

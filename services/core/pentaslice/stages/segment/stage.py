@@ -3,7 +3,8 @@
 1. The surface as an oriented point cloud: the input cloud, or samples of the mesh.
 2. Concave joints between supervoxels give the first planes (``fiveaxis.concavity``).
 3. Each component's L1-medial skeleton gives planes where it turns away from the component's build
-   direction (``fiveaxis.skeleton``), walking it from its base to its ends.
+   direction (``fiveaxis.skeleton``), walking it from its base to its ends; each slides back to where
+   the branch beyond it starts being straight (``fiveaxis.slide``).
 4. The planes cut the mesh into a component tree (``fiveaxis.components``), in print order.
 """
 
@@ -11,13 +12,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from pentaslice.fiveaxis.components import Component, ComponentTree, split_components
+from pentaslice.fiveaxis.components import Component, ComponentTree, split_components, to_manifold
 from pentaslice.fiveaxis.concavity import concave_joints
 from pentaslice.fiveaxis.normals import prepare_cloud
 from pentaslice.fiveaxis.overhang import residual_overhang_mm2
 from pentaslice.fiveaxis.sampling import sample_surface
 from pentaslice.fiveaxis.segmentation import Segmentation
 from pentaslice.fiveaxis.skeleton import l1_medial_skeleton, turn_planes
+from pentaslice.fiveaxis.slide import slide_back
 from pentaslice.fiveaxis.types import CutPlane
 from pentaslice.geometry.types import FloatArray, Mesh, PointCloud
 from pentaslice_contracts.errors import MeshError
@@ -75,7 +77,14 @@ def _skeleton_planes(component: Component, settings: FiveAxisSettings, seed: int
         settings.skeleton_turn_deg - TURN_SLACK_DEG,
         min_length_mm=max(2.0 * radius, 1.0),
     )
-    return list(planes)
+    if not planes:
+        return []
+    solid = to_manifold(component.mesh)
+    placed: list[CutPlane] = []
+    for plane in planes:
+        before = ([] if component.plane is None else [component.plane]) + placed
+        placed.append(slide_back(plane, solid, before))
+    return placed
 
 
 def segment_branches(
