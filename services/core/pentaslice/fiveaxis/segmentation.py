@@ -46,11 +46,10 @@ class Segmentation:
             for c in self.tree.components
         )
         planes = tuple(replace(p, point=p.point + shift) for p in self.planes)
-        total = tuple(float(v) for v in np.asarray(self.table_offset_mm) + shift)
-        assert len(total) == 3
+        total = np.asarray(self.table_offset_mm) + shift
         return replace(
             self,
             tree=replace(self.tree, components=components),
             planes=planes,
-            table_offset_mm=(total[0], total[1], total[2]),
+            table_offset_mm=(float(total[0]), float(total[1]), float(total[2])),
         )
