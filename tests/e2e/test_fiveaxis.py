@@ -145,6 +145,17 @@ def test_the_gamma_arm_is_cut_where_it_leaves_the_post() -> None:
 
 
 @pytest.mark.slow
+def test_the_baseline_beside_the_five_axis_stages_gives_the_same_job() -> None:
+    """With two workers the 3-axis baseline runs in a forked child beside segmentation and paths."""
+    alone = sliced("gamma")[0]
+    files = [ModelSource("gamma.stl", stl_bytes(gamma_part()))]
+    beside = slice_model(files, SETTINGS, PROFILE, mode="five-axis", workers=2)
+    assert beside.gcode.text == alone.gcode.text
+    assert beside.report["baseline"] == alone.report["baseline"]
+    assert list(beside.report["stage_seconds"]) == list(alone.report["stage_seconds"])
+
+
+@pytest.mark.slow
 def test_five_axis_stages_from_artifacts_give_the_same_gcode_and_report() -> None:
     """What the worker does: every stage on its own, from and to stored bytes."""
     mesh = PARTS["y_shape"]()

@@ -11,6 +11,7 @@ Stages run in one process (``slice_model``, the CLI) or one at a time from artif
 
 from __future__ import annotations
 
+import functools
 import json
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -22,6 +23,7 @@ import numpy as np
 from pentaslice import __version__, artifacts, artifacts_fiveaxis, report
 from pentaslice.exports import preview
 from pentaslice.fiveaxis.frames import moved_like
+from pentaslice.forked import Forked, can_fork
 from pentaslice.geometry.tolerance import DEFAULT_TOLERANCE, Tolerance
 from pentaslice.geometry.types import Mesh
 from pentaslice.layers import LayerStack
@@ -59,6 +61,9 @@ class Stage:
     inputs: tuple[str, ...]
     outputs: tuple[str, ...]
     run: Callable[[Job, Mapping[str, Any], Progress | None], dict[str, Any]]
+    ahead: bool = False
+    """With spare cores (``Job.workers`` > 1), start it in a forked child as soon as its inputs are
+    there, beside the stages before it in the list: nothing before its place reads its outputs."""
 
 
 def _ingest(job: Job, values: Mapping[str, Any], progress: Progress | None) -> dict[str, Any]:
@@ -178,7 +183,9 @@ def _slice_components(job: Job, values: Mapping[str, Any], progress: Progress | 
 
 
 def _path_components(job: Job, values: Mapping[str, Any], progress: Progress | None) -> dict[str, Any]:
-    return {"toolpaths": plan_component_paths(values["slices"], job.settings.path, job.tol, progress)}
+    return {
+        "toolpaths": plan_component_paths(values["slices"], job.settings.path, job.tol, progress, workers=job.workers)
+    }
 
 
 def _gcode_fiveaxis(job: Job, values: Mapping[str, Any], progress: Progress | None) -> dict[str, Any]:
@@ -217,7 +224,7 @@ def _baseline(job: Job, values: Mapping[str, Any], progress: Progress | None) ->
     stages = [s for s in PLANAR_STAGES if s.name in ("support", "slice", "path", "gcode")]
     for name, mode in (("with_supports", "everywhere"), ("without_supports", "none")):
         support = job.settings.support.model_copy(update={"mode": mode})
-        planar = Job(job.settings.model_copy(update={"support": support}), job.profile, job.tol)
+        planar = Job(job.settings.model_copy(update={"support": support}), job.profile, job.tol, job.workers)
         planar_values: dict[str, Any] = {"model": values["model"]}
         _run_in_process(stages, planar, planar_values, None)
         out[name] = planar_values["estimate"]
@@ -238,7 +245,7 @@ FIVE_AXIS_STAGES: tuple[Stage, ...] = (
         ("gcode", "estimate", "collisions", "poses", "preview"),
         _gcode_fiveaxis,
     ),
-    Stage("baseline", ("model",), ("baseline",), _baseline),
+    Stage("baseline", ("model",), ("baseline",), _baseline, ahead=True),
 )
 ORIENT_STAGES: tuple[Stage, ...] = tuple(s for s in PLANAR_STAGES if s.name in ("ingest", "orient"))
 """The orientation preview: the planar job's own ingest and orient, so it chooses what slicing would."""
@@ -289,24 +296,60 @@ def _run_in_process(
     keep: Iterable[str] = (),
 ) -> dict[str, float]:
     """Run ``stages`` in order on ``values``; a value no later stage reads and not in ``keep`` is
-    dropped as soon as it is used (the file bytes after ingest, the unplaced parts after orient)."""
+    dropped as soon as it is used (the file bytes after ingest, the unplaced parts after orient).
+    A stage marked ``ahead`` runs in a forked child from when its inputs are there (if
+    ``job.workers`` > 1), and its outputs join ``values`` at its own place in the order."""
     seconds: dict[str, float] = {}
     kept = set(keep)
-    for n, stage in enumerate(stages):
-        start = time.perf_counter()
-        report: Progress | None = None
-        if progress is not None:
-            progress(stage.name, 0.0)
-            report = (lambda name: lambda f: progress(name, f))(stage.name)
-        values.update(stage.run(job, values, report))
-        later = kept.union(*(s.inputs for s in stages[n + 1 :]))
-        for used in stage.inputs:
-            if used not in later:
-                values.pop(used, None)
-        seconds[stage.name] = round(time.perf_counter() - start, 4)
-        if progress is not None:
-            progress(stage.name, 1.0)
+    running: dict[int, Forked[tuple[dict[str, Any], float]]] = {}
+    try:
+        for n, stage in enumerate(stages):
+            if progress is not None:
+                progress(stage.name, 0.0)
+            if n in running:
+                outputs, took = running.pop(n).result()
+            else:
+                report: Progress | None = None
+                if progress is not None:
+                    report = (lambda name: lambda f: progress(name, f))(stage.name)
+                outputs, took = _timed(stage, job, values, report)
+            values.update(outputs)
+            later = kept.union(*(s.inputs for s in stages[n + 1 :]))
+            for used in stage.inputs:
+                if used not in later:
+                    values.pop(used, None)
+            seconds[stage.name] = took
+            if progress is not None:
+                progress(stage.name, 1.0)
+            if job.workers > 1 and can_fork():
+                _start_ahead(stages, n, job, values, running)
+    finally:
+        for child in running.values():
+            child.cancel()
     return seconds
+
+
+def _timed(
+    stage: Stage, job: Job, values: Mapping[str, Any], progress: Progress | None
+) -> tuple[dict[str, Any], float]:
+    start = time.perf_counter()
+    outputs = stage.run(job, values, progress)
+    return outputs, round(time.perf_counter() - start, 4)
+
+
+def _start_ahead(
+    stages: Sequence[Stage],
+    done: int,
+    job: Job,
+    values: Mapping[str, Any],
+    running: dict[int, Forked[tuple[dict[str, Any], float]]],
+) -> None:
+    """Fork every ``ahead`` stage after ``done`` whose inputs are now all in ``values``."""
+    for m in range(done + 1, len(stages)):
+        stage = stages[m]
+        if stage.ahead and m not in running and all(name in values for name in stage.inputs):
+            # one process in the child: the stages it runs beside keep the other cores
+            running[m] = Forked(functools.partial(_timed, stage, replace(job, workers=1), dict(values), None))
 
 
 def slice_to_layers(

@@ -32,8 +32,10 @@ def plan_component_paths(
     settings: PathSettings,
     tol: Tolerance = DEFAULT_TOLERANCE,
     progress: Callable[[float], None] | None = None,
+    workers: int = 1,
 ) -> Toolpaths:
-    """Toolpaths of every component in print order, in part coordinates (``LayerPlan.z_mm`` along its tool axis)."""
+    """Toolpaths of every component in print order, in part coordinates (``LayerPlan.z_mm`` along its tool axis);
+    ``workers``: processes each component's per-layer work may fork (``plan_paths``)."""
     layers: list[LayerPlan] = []
     warnings: list[str] = []
     total = sum(len(p.stack.layers) for p in pieces) or 1
@@ -43,7 +45,9 @@ def plan_component_paths(
         if progress is not None:
             count = len(piece.stack.layers)
             report = (lambda s, n: lambda f: progress((s + f * n) / total))(done, count)
-        planned = plan_paths(piece.stack, settings, tol, report, cover=piece.cover, on_bed=piece.on_bed)
+        planned = plan_paths(
+            piece.stack, settings, tol, report, cover=piece.cover, on_bed=piece.on_bed, workers=workers
+        )
         layers.extend(_to_part(plan, piece) for plan in planned.layers)
         warnings.extend(f"component {piece.component}: {w}" for w in planned.warnings)
         done += len(piece.stack.layers)
