@@ -150,14 +150,13 @@ def _below_later_siblings(child: mf.Manifold, siblings: list[CutPlane]) -> tuple
 
 
 def _cut(
-    piece: _Piece, plane: CutPlane, bed_z: float, siblings: list[CutPlane]
+    piece: _Piece, plane: CutPlane, bed_z: float, siblings: list[CutPlane], split: _Split
 ) -> tuple[mf.Manifold, mf.Manifold] | None:
-    """(child, rest) of cutting ``piece`` at ``plane``, or None when the plane does not cut off a branch there."""
-    positive, negative = piece.solid.split_by_plane(tuple(plane.normal), float(plane.normal @ plane.point))
-    if positive.is_empty() or negative.is_empty():
+    """(child, rest) of cutting ``piece`` at ``plane`` (``split``: that cut, as ``_owner`` made it), or
+    None when the plane does not cut off a branch there."""
+    negative, parts, reach = split.negative, split.parts, split.reach
+    if not parts or negative.is_empty():
         return None
-    parts = positive.decompose()
-    reach = [_face_distance(p, plane) for p in parts]
     best = int(np.argmin(reach))
     if reach[best] > FACE_REACH_MM or _touches_bed(parts[best], bed_z):
         return None
@@ -191,18 +190,35 @@ def _split_off_base(rest: mf.Manifold, piece: _Piece, bed_z: float) -> tuple[mf.
     return mf.Manifold.batch_boolean(kept, mf.OpType.Add), carried
 
 
-def _owner(pieces: list[_Piece], plane: CutPlane) -> int | None:
-    """The piece the plane's point lies in or on (nearest cut face wins among candidates)."""
-    best, best_d = None, FACE_REACH_MM
+@dataclass(frozen=True)
+class _Split:
+    """A piece cut at a plane: the negative side, the positive side's parts and how far each part's
+    face on the plane lies from the plane's point."""
+
+    negative: mf.Manifold
+    parts: list[mf.Manifold]
+    reach: list[float]
+
+
+def _split(solid: mf.Manifold, plane: CutPlane) -> _Split:
+    positive, negative = solid.split_by_plane(tuple(plane.normal), float(plane.normal @ plane.point))
+    parts = [] if positive.is_empty() else positive.decompose()
+    return _Split(negative, parts, [_face_distance(p, plane) for p in parts])
+
+
+def _owner(pieces: list[_Piece], plane: CutPlane) -> tuple[int, _Split] | None:
+    """The piece the plane's point lies in or on (nearest cut face wins among candidates), with its cut."""
+    best: tuple[int, _Split] | None = None
+    best_d = FACE_REACH_MM
     for k, piece in enumerate(pieces):
         low = np.array(piece.solid.bounding_box()[:3]) - FACE_REACH_MM
         high = np.array(piece.solid.bounding_box()[3:]) + FACE_REACH_MM
         if np.any(plane.point < low) or np.any(plane.point > high):
             continue
-        positive, _ = piece.solid.split_by_plane(tuple(plane.normal), float(plane.normal @ plane.point))
-        d = min((_face_distance(p, plane) for p in positive.decompose()), default=float("inf"))
+        split = _split(piece.solid, plane)
+        d = min(split.reach, default=float("inf"))
         if d <= best_d:
-            best, best_d = k, d
+            best, best_d = (k, split), d
     return best
 
 
@@ -218,14 +234,15 @@ def split_components(mesh: Mesh, planes: Sequence[CutPlane], bed_z: float = 0.0)
     pieces = [_Piece(whole, None, None, Z_UP.copy())]
     warnings: list[str] = []
     for n, plane in enumerate(planes):
-        owner = _owner(pieces, plane)
+        found = _owner(pieces, plane)
         later = _siblings(plane, planes[n + 1 :])
-        cut = None if owner is None else _cut(pieces[owner], plane, bed_z, later)
-        if owner is None or cut is None or cut[0].volume() < MIN_CHILD_RATIO * total:
+        cut = None if found is None else _cut(pieces[found[0]], plane, bed_z, later, found[1])
+        if found is None or cut is None or cut[0].volume() < MIN_CHILD_RATIO * total:
             where = ", ".join(f"{c:.1f}" for c in plane.point)
             warnings.append(f"the {plane.kind} cut at ({where}) mm cuts off no branch of its own, so it was not used")
             continue
         child, rest = cut
+        owner = found[0]
         parent = pieces[owner]
         pieces[owner] = _Piece(rest, parent.parent, parent.plane, parent.direction, [])
         index = len(pieces)

@@ -9,10 +9,13 @@ level. The grid is padded so the surface always closes.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
+from pentaslice.geometry.components import connected_components
 from pentaslice.geometry.types import FloatArray, Mesh, PointCloud
 from pentaslice_contracts.errors import MeshError
 
@@ -89,11 +92,11 @@ def _coarse_inside(
     return inside
 
 
-def _off_band_sign(band: BoolArray, volume: FloatArray, fallback: BoolArray, step: float) -> None:
+def _off_band_sign(band: BoolArray, volume: FloatArray, fallback: Callable[[], BoolArray], step: float) -> None:
     """Fill ``volume`` off the band: each region off it takes the sign the band shows along its edge.
 
-    A region whose edge disagrees (a scan's hole lets the outside in) falls back to ``fallback``
-    point by point.
+    A region whose edge disagrees (a scan's hole lets the outside in) falls back to ``fallback()``
+    point by point; it is only worked out when some region needs it (its queries cost seconds).
     """
     from scipy import ndimage
 
@@ -106,7 +109,8 @@ def _off_band_sign(band: BoolArray, volume: FloatArray, fallback: BoolArray, ste
     region_inside = share > 0.5
     clear = (share > CLEAR_VOTE) | (share < 1.0 - CLEAR_VOTE)
     off = ~band
-    inside = np.where(clear[labels], region_inside[labels], fallback)
+    settled = clear[labels]
+    inside = region_inside[labels] if settled[off].all() else np.where(settled, region_inside[labels], fallback())
     volume[off] = np.where(inside[off], step, -step)
 
 
@@ -136,7 +140,7 @@ def surface_from_cloud(cloud: PointCloud, spacing_mm: float, name: str = "cloud"
     for start in range(0, len(where), 1 << 18):  # bounded memory: k neighbours per grid point
         chunk = where[start : start + (1 << 18)]
         volume[tuple(chunk.T)] = _signed_distance(tree, anchors, normals, low + step * chunk, step)
-    _off_band_sign(band, volume, _coarse_inside(tree, points, normals, low, step, shape), step)
+    _off_band_sign(band, volume, lambda: _coarse_inside(tree, points, normals, low, step, shape), step)
     # the grid's border is outside: the surface must close inside the grid
     for axis in range(3):
         border: list[slice] = [slice(None)] * 3
@@ -176,11 +180,18 @@ def _flat_bottom(mesh: Mesh, points: FloatArray, name: str) -> Mesh:
 
 
 def _largest_body(mesh: Mesh) -> Mesh:
-    """The largest connected piece: specks where a stray normal made a sign flip are dropped."""
-    import trimesh
-
-    bodies = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False).split(only_watertight=False)
-    if len(bodies) <= 1:
+    """The largest connected piece (by enclosed volume): specks where a stray normal made a sign flip
+    are dropped. Pieces are the vertex-connected sets of faces (marching cubes shares its vertices)."""
+    faces = mesh.faces
+    count, labels = connected_components(
+        len(mesh.vertices), np.concatenate([faces[:, 0], faces[:, 1]]), np.concatenate([faces[:, 1], faces[:, 2]])
+    )
+    if count <= 1:
         return mesh
-    best = max(bodies, key=lambda b: abs(b.volume))
-    return Mesh(np.asarray(best.vertices), np.asarray(best.faces, dtype=np.int64))
+    tri = mesh.vertices[faces]
+    signed = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])) / 6.0
+    body = labels[faces[:, 0]]
+    best = int(np.argmax(np.abs(np.bincount(body, weights=signed, minlength=count))))
+    kept = faces[body == best]
+    used, inverse = np.unique(kept, return_inverse=True)
+    return Mesh(mesh.vertices[used], inverse.reshape(kept.shape).astype(np.int64))
