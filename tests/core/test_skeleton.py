@@ -11,6 +11,7 @@ import pytest
 import trimesh
 
 from pentaslice.fiveaxis.skeleton import (
+    START_GAP_SHARE,
     Skeleton,
     l1_medial_skeleton,
     skeleton_direction_changes,
@@ -191,7 +192,9 @@ def test_arc_planes_keep_the_minimum_length(arc: tuple[trimesh.Trimesh, Skeleton
     assert 1 <= len(planes) < len(turn_planes(skeleton, left_foot, up))
     walk = skeleton_walk(skeleton, left_foot)
     at = [int(np.argmin(np.linalg.norm(skeleton.nodes - plane.point, axis=1))) for plane in planes]
-    assert (np.diff(np.concatenate([[0.0], walk.along_mm[at]])) >= 60.0).all()
+    # the first plane may come nearer the start (it slides back to the corner later), the others may not
+    steps = np.diff(np.concatenate([[0.0], walk.along_mm[at]]))
+    assert steps[0] >= (1.0 - START_GAP_SHARE) * 60.0 and (steps[1:] >= 60.0).all()
     assert (walk.onwards_mm[at] >= 60.0).all()
     # After each plane the build direction is the plane's normal, so the turn in force stays small.
     changes = skeleton_direction_changes(skeleton, left_foot, up)

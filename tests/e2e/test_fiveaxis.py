@@ -111,6 +111,7 @@ def test_support_free_costs_little_beyond_the_part_itself(name: str, with_time: 
 @pytest.mark.parametrize(
     ("name", "source"),
     [
+        ("gamma", "cloud"),
         ("y55", "cloud"),
         ("y55", "cloud-without-normals"),
         ("y_shape", "cloud"),

@@ -26,7 +26,8 @@ z = ax + by + c: those measure residuals along Z only, so the plane depends on h
 stands on the bed, is biased for the steep joints of side branches (a branch leaning 55 degrees
 from a cylinder: 47.5 degrees by total least squares on the exact fold, 41.7 by the normal
 equations) and fails for vertical planes. A group along one straight fold (the inner corner of a
-Γ) fixes only the plane's axis: its normal is then the fold's bisector n1 - n2.
+Γ) fixes only the plane's axis: its normal is then the bisector of the two faces meeting there,
+from the normals of the leaves just off the fold (``_face_bisector``), or the pairs' n1 - n2.
 
 Orientation: a normal points into the branch, away from the base: the cloud's lowest points
 (those on the bed) lie on its negative side; for a plane through the base itself, it points to
@@ -46,6 +47,7 @@ from scipy.spatial import cKDTree
 
 from pentaslice.fiveaxis.supervoxels import Supervoxels, supervoxels
 from pentaslice.fiveaxis.types import CutPlane
+from pentaslice.fiveaxis.voxels import Voxels
 from pentaslice.geometry.types import FloatArray, IntArray
 from pentaslice_contracts.settings import FiveAxisSettings
 
@@ -55,6 +57,9 @@ BoolArray = NDArray[np.bool_]
 # concavity tolerance) separates folds from the scatter of supervoxel normals on smooth or
 # noisy surfaces, whose neighbours differ by a few degrees either way.
 CONCAVE_TOLERANCE = 2.0 * float(np.sin(np.radians(5.0)))
+FACE_OFF_FOLD_BANDS = (0.5, 2.0)
+"""Leaves this many inlier bands off a straight fold sample the two faces meeting there, not the fold."""
+MIN_FACE_LEAVES = 12
 # A hypothesis's inliers lie within this many seed resolutions of it: half a seed is four leaves,
 # room for the leaf-sized scatter of edge points, and far from the parallel fold of a
 # neighbouring joint (the two folds of a Y's arm are three seeds apart).
@@ -264,17 +269,44 @@ def _choose(explained: BoolArray, near: BoolArray, penalties: FloatArray, least:
         covered |= near[best]
 
 
-def _fit(points: FloatArray, bisectors: FloatArray, band: float) -> tuple[FloatArray, FloatArray]:
+def _fit(points: FloatArray, bisectors: FloatArray, band: float, leaves: Voxels) -> tuple[FloatArray, FloatArray]:
     """Plane (centre, unit normal) through ``points`` (k, 3); a straight group takes its fold's bisector."""
     centre = points.mean(axis=0)
     _, spread, axes = np.linalg.svd(points - centre, full_matrices=False)
     if spread[1] / np.sqrt(len(points)) > band:
         return centre, axes[2]
     line = axes[0]
-    _, _, principal = np.linalg.svd(bisectors, full_matrices=False)  # the sign of n1 - n2 is arbitrary
-    normal = principal[0] - np.dot(principal[0], line) * line
+    principal = _face_bisector(points, centre, line, band, leaves)
+    if principal is None:
+        _, _, across = np.linalg.svd(bisectors, full_matrices=False)  # the sign of n1 - n2 is arbitrary
+        principal = across[0]
+    normal = principal - np.dot(principal, line) * line
     length = float(np.linalg.norm(normal))
     return centre, normal / length if length > 1e-9 else axes[2]
+
+
+def _face_bisector(
+    points: FloatArray, centre: FloatArray, line: FloatArray, band: float, leaves: Voxels
+) -> FloatArray | None:
+    """The bisector of the two faces that meet at a straight fold (unit, sign arbitrary), or None.
+
+    The supervoxels that pair across a fold average their normals over both faces where they
+    straddle it, which on a noisy scan tilts n1 - n2 by several degrees. The leaves a little off
+    the fold lie on one face or the other: their normals gather at the two face normals a and b,
+    so their spread runs along a - b, the bisector.
+    """
+    rel = leaves.centroids - centre
+    along = rel @ line
+    reach = np.abs((points - centre) @ line).max()
+    off = np.linalg.norm(rel - along[:, None] * line, axis=1)
+    low, high = FACE_OFF_FOLD_BANDS
+    near = (np.abs(along) <= reach) & (off >= low * band) & (off <= high * band)
+    if np.count_nonzero(near) < MIN_FACE_LEAVES:
+        return None
+    normals = leaves.normals[near]
+    _, _, axes = np.linalg.svd(normals - normals.mean(axis=0), full_matrices=False)
+    result: FloatArray = axes[0]
+    return result
 
 
 def _clamp(normal: FloatArray, reference: FloatArray, limit_deg: float) -> tuple[FloatArray, bool]:
@@ -364,7 +396,7 @@ def _select(folds: Folds, cells: Supervoxels, base: FloatArray, band: float) -> 
         folds = Folds(folds.points[pick], folds.bisectors[pick], folds.tangents[pick])
     centres, normals = _hypotheses(folds.points, rng)
     if not len(centres):  # all edge points on one line: the fold's own plane is the only one
-        centre, normal = _fit(folds.points, folds.bisectors, band)
+        centre, normal = _fit(folds.points, folds.bisectors, band, cells.voxels)
         centres, normals = centre[None], normal[None]
     centres, normals = _refine(folds, centres, normals, band)
     normals = _orient(normals, centres, cells, base, band)
@@ -387,7 +419,7 @@ def _planes(
         return [], [], np.zeros((0, 3)), np.full(len(points), -1, dtype=np.int64)
     for _ in range(GROUP_ROUNDS):
         members = np.abs(_sides(points, centres, normals)) <= GROUP_BANDS * band
-        fits = [_fit(points[mask], bisectors[mask], band) for mask in members]
+        fits = [_fit(points[mask], bisectors[mask], band, cells.voxels) for mask in members]
         centres = np.array([centre for centre, _ in fits])
         normals = np.array([normal for _, normal in fits])
     normals = _orient(normals, centres, cells, base, band)

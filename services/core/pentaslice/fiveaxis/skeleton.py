@@ -50,6 +50,10 @@ _STALL_RATIO = 0.02
 _FREEZE_DEPTH_RATIO = 0.1
 _MIN_POINTS = 20
 MIN_BRANCH_RATIO = 0.2
+START_GAP_SHARE = 0.5
+"""A first plane may come this share of ``min_length_mm`` nearer the component's start than a plane may
+to the one before it: the corner a branch turns at is about a radius past its base, and the plane
+slides back to it afterwards (``fiveaxis.slide``), so a short arm is not left uncut."""
 
 
 def _frozen_array(array: NDArray[Any], dtype: type, shape: tuple[int, ...]) -> NDArray[Any]:
@@ -336,7 +340,8 @@ def turn_planes(
     first), and whose chord over the next ``min_length_mm`` is too, so a wiggle does not count. The
     plane's normal is that onward direction, which is the build direction beyond it: an arc or a
     spiral gets a plane every ``turn_deg``. A plane is never closer than ``min_length_mm`` along the
-    skeleton to the start, to the plane before it, or to the end of the longest way on; None takes
+    skeleton to the plane before it or to the end of the longest way on, nor closer than
+    (1 - START_GAP_SHARE) min_length_mm to the start; None takes
     twice the skeleton's median radius. Each way on from a fork is walked on its own; planes come
     in walking order. A skeleton with fewer than ``min_branch_ratio`` of its samples on branches
     is a blob, not a curve (Skeleton.branch_ratio), and gets none.
@@ -375,7 +380,7 @@ def _walk_turns(
     limit = np.cos(np.radians(turn_deg))
     cutting = skeleton.branch_ratio >= min_branch_ratio
     current = np.zeros((count, 3))
-    last_cut = np.zeros(count)
+    last_cut = np.full(count, -START_GAP_SHARE * gap)
     current[walk.root] = direction
     planes: list[CutPlane] = []
     for node in walk.order[1:].tolist():
