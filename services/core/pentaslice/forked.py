@@ -3,7 +3,8 @@
 The five-axis job's 3-axis baseline reads only the placed model, and nothing reads its result until
 the report: in the CLI, which owns every core, it runs beside segmentation, slicing and paths. The
 child is forked, so it inherits its inputs as they are (manifold3d objects do not pickle); only the
-result, or the exception it raised, travels back (pickled).
+result, or the exception it raised, travels back (pickled). The child is a daemon, so a parent that
+dies takes it along; a daemon may not fork in turn, so what it runs must use one process.
 """
 
 from __future__ import annotations

@@ -348,8 +348,9 @@ def _start_ahead(
     for m in range(done + 1, len(stages)):
         stage = stages[m]
         if stage.ahead and m not in running and all(name in values for name in stage.inputs):
-            # one process in the child: the stages it runs beside keep the other cores
-            running[m] = Forked(functools.partial(_timed, stage, replace(job, workers=1), dict(values), None))
+            # one process in the child (a daemon, it may not fork): the stages beside it keep the other cores
+            inputs = {name: values[name] for name in stage.inputs}
+            running[m] = Forked(functools.partial(_timed, stage, replace(job, workers=1), inputs, None))
 
 
 def slice_to_layers(
