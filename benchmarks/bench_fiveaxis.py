@@ -10,8 +10,8 @@ The job's report carries the baseline: the same part sliced 3-axis by our pipeli
 everywhere and with none, same printer and settings. The G-code is read back to part coordinates by
 tests/supportfree.py (outer-wall overhang beyond tan(55 deg) x layer height, extrusion in the air,
 support). Inputs: the generated Γ, Y with 55-degree branches and spiral rod (tests/fiveaxis_parts.py),
-the shared y_shape.stl and arc.stl, the same parts as 100k-point clouds with 0.05 mm noise (PLY with
-normals, XYZ without), and the raw vertices of stanford_bunny.stl. Prints a Markdown table and writes
+the shared y_shape.stl, arc.stl and pi_3mm.stl, the same parts as 100k-point clouds with 0.05 mm noise
+(PLY with normals, XYZ without), and the raw vertices of stanford_bunny.stl. Prints a Markdown table and writes
 everything to --json (default benchmarks/results/bench_fiveaxis_*.json).
 """
 
@@ -51,6 +51,7 @@ def inputs(models: Path) -> dict[str, Callable[[], tuple[str, bytes]]]:
         "spiral": spiral_rod,
         "y_shape": lambda: _shared(models, "y_shape"),
         "arc": lambda: _shared(models, "arc"),
+        "pi_3mm": lambda: _shared(models, "pi_3mm"),
     }
     out: dict[str, Callable[[], tuple[str, bytes]]] = {}
     for name, make in meshes.items():

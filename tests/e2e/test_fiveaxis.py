@@ -46,8 +46,9 @@ PARTS = {
     "y55": lambda: y_part(55.0),
     "spiral": spiral_rod,
     "y_shape": lambda: _shared("y_shape"),
+    "pi_3mm": lambda: _shared("pi_3mm"),
 }
-COMPONENTS_AT_LEAST = {"gamma": 2, "y55": 3, "spiral": 6, "y_shape": 3}
+COMPONENTS_AT_LEAST = {"gamma": 2, "y55": 3, "spiral": 6, "y_shape": 3, "pi_3mm": 3}
 
 
 @functools.cache
@@ -143,6 +144,25 @@ def test_the_gamma_arm_is_cut_where_it_leaves_the_post() -> None:
     assert post_face_x - 0.2 <= arm["plane_point_mm"][0] - offset[0] <= post_face_x + 1.0, (arm, offset)
     assert arm["volume_mm3"] == pytest.approx(40 * 12 * 12, rel=0.01)
     assert offset[0] > 0.0
+
+
+@pytest.mark.slow
+def test_the_pi_s_bar_ends_are_cut_at_their_own_folds_and_its_span_is_bridged() -> None:
+    """pi_3mm: a bar on two legs, overhanging 10 mm beyond each and spanning 10 mm between them.
+
+    One plane through all four folds under the bar would leave its ends facing down; fold by fold,
+    each end gets its own plane, tilted only as far as the carriage clears the table 10 mm below,
+    and the span between the legs prints as a bridge in the base component.
+    """
+    result, check = sliced("pi_3mm")
+    components = result.report["components"]
+    assert len(components) == 3 and components[0]["a_deg"] == 0.0
+    ends = sorted(components[1:], key=lambda c: c["build_direction"][0])
+    for end, side in zip(ends, (-1.0, 1.0), strict=True):
+        assert end["parent"] == 0 and end["cut"] == "concave"
+        assert 35.0 <= abs(end["a_deg"]) <= 39.0, end  # the carriage's limit at 10 mm: 38.9 degrees
+        assert np.sign(end["build_direction"][0]) == side
+    assert check.bridged_mm > 0.0 and check.hanging_mm <= MAX_HANGING_RATIO * check.path_mm, check.summary()
 
 
 @pytest.mark.slow

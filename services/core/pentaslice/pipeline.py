@@ -166,7 +166,10 @@ def _segment(job: Job, values: Mapping[str, Any], progress: Progress | None) -> 
     tilt = job.profile.table.a_max_deg if job.profile.table is not None else 0.0
     model = values["model"]
     name = model.parts[0].name if model.parts else "the part"
-    seg = segment_branches(model.mesh, job.settings.fiveaxis, tilt, model.cloud, name)
+    s = job.settings
+    seg = segment_branches(
+        model.mesh, s.fiveaxis, tilt, model.cloud, name, job.profile.nozzle_body, s.support.bridge_max_mm
+    )
     if job.profile.table is not None:
         seg = seg.moved(table_offset(seg.tree, TableAC.from_profile(job.profile)))
     return {"components": seg, "preview_mesh": preview.component_preview_mesh(seg.tree.components)}

@@ -43,6 +43,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from pentaslice.fiveaxis.supervoxels import Supervoxels, supervoxels
@@ -104,6 +106,8 @@ class ConcaveJoints:
     no plane explains it; clamped: per plane, whether its normal was tilted back to the tilt limit;
     fitted_normals: (k, 3) float64 unit, the planes' normals as fitted, before the tilt limit;
     supervoxels: how many supervoxels there were; voxel_resolution_mm, seed_resolution_mm: the resolutions used.
+    fold_planes: the other reading of the same joints, one plane per separate fold (``_fold_planes``):
+    empty when no plane's group holds separate folds.
     """
 
     planes: tuple[CutPlane, ...]
@@ -114,6 +118,7 @@ class ConcaveJoints:
     supervoxels: int
     voxel_resolution_mm: float
     seed_resolution_mm: float
+    fold_planes: tuple[CutPlane, ...] = ()
 
 
 def _folded(centroids: FloatArray, normals: FloatArray, pairs: IntArray) -> BoolArray:
@@ -371,8 +376,10 @@ def concave_joints(points: FloatArray, normals: FloatArray, settings: FiveAxisSe
     clamped: list[bool] = []
     fitted = np.zeros((0, 3))
     groups = np.full(len(edge_points), -1, dtype=np.int64)
+    alternative: list[CutPlane] = []
     if len(edge_points) >= MIN_PLANE_POINTS:
         planes, clamped, fitted, groups = _planes(folds, cells, _base(points), settings)
+        alternative = _fold_planes(folds, groups, cells, _base(points), settings)
     for array in (edge_points, groups, fitted):
         array.flags.writeable = False
     return ConcaveJoints(
@@ -384,6 +391,7 @@ def concave_joints(points: FloatArray, normals: FloatArray, settings: FiveAxisSe
         supervoxels=len(cells),
         voxel_resolution_mm=cells.voxel_resolution_mm,
         seed_resolution_mm=cells.seed_resolution_mm,
+        fold_planes=tuple(alternative),
     )
 
 
@@ -439,3 +447,54 @@ def _planes(
         for i in range(len(centres))
     ]
     return planes, clamped, normals, groups
+
+
+def _fold_planes(
+    folds: Folds, groups: IntArray, cells: Supervoxels, base: FloatArray, settings: FiveAxisSettings
+) -> list[CutPlane]:
+    """One plane per separate fold of every group that holds several, or [] when none does.
+
+    Folds far apart that lie in one plane make one group: the two sides of a Y's arm, which one
+    cut frees, but also the four folds under a π's top bar, where a cut through all of them leaves
+    the bar's overhanging ends facing down. Read fold by fold, each outer fold gets its own plane
+    (the bisector of its faces, ``_fit``), which frees that end. Which reading prints is for the
+    segmentation to judge; this only offers the second one.
+    """
+    band = INLIER_BAND_SEEDS * cells.seed_resolution_mm
+    centres: list[FloatArray] = []
+    normals: list[FloatArray] = []
+    owned: list[IntArray] = []
+    split = False
+    for group in range(int(groups.max(initial=-1)) + 1):
+        members = np.flatnonzero(groups == group)
+        pieces = _separate_folds(folds.points[members], cells.seed_resolution_mm)
+        split |= len(pieces) > 1
+        for piece in pieces:
+            at = members[piece]
+            centre, normal = _fit(folds.points[at], folds.bisectors[at], band, cells.voxels)
+            centres.append(centre)
+            normals.append(normal)
+            owned.append(at)
+    if not split:
+        return []
+    centre_array = np.array(centres)
+    oriented = _orient(np.array(normals), centre_array, cells, base, band)
+    limited, _ = _limit_tilts(centre_array, oriented, settings.tilt_limit_deg, band)
+    planes = []
+    for i, at in enumerate(owned):
+        offsets = _sides(folds.points[at], centre_array[i : i + 1], limited[i : i + 1])
+        rms = float(np.sqrt(np.mean(offsets**2)))
+        planes.append(CutPlane(centre_array[i], limited[i], "concave", fitted_points=len(at), rms_mm=rms))
+    return planes
+
+
+def _separate_folds(points: FloatArray, link_mm: float) -> list[IntArray]:
+    """Indices of the chains of ``points`` whose neighbours lie within ``link_mm``, each of MIN_PLANE_POINTS or more."""
+    if len(points) < 2 * MIN_PLANE_POINTS:
+        return [np.arange(len(points))]
+    pairs = cKDTree(points).query_pairs(link_mm, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(points), len(points)))
+    count, labels = connected_components(graph, directed=False)
+    chains = [np.flatnonzero(labels == k) for k in range(count)]
+    kept = [c for c in chains if len(c) >= MIN_PLANE_POINTS]
+    return kept if len(kept) > 1 else [np.arange(len(points))]

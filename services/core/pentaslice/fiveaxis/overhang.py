@@ -18,10 +18,10 @@ def _on_plane(centres: FloatArray, normals: FloatArray, plane: CutPlane) -> NDAr
     return found
 
 
-def component_overhang_mm2(
+def overhanging_faces(
     component: Component, cuts: list[CutPlane], overhang_deg: float, bed_z: float = 0.0
-) -> float:
-    """Area (mm^2) of ``component``'s surface facing down more than ``overhang_deg`` from its build direction's walls.
+) -> tuple[NDArray[np.bool_], FloatArray]:
+    """(mask (f,) of ``component``'s faces overhanging more than ``overhang_deg``, their doubled areas (f,) mm^2).
 
     A face overhangs when it is tilted more than ``overhang_deg`` from a wall parallel to the build
     direction (0: a wall, 90: a ceiling). Faces on a cut plane (the component's base, its children's
@@ -38,7 +38,15 @@ def component_overhang_mm2(
     inside = on_bed
     for plane in cuts:
         inside = inside | _on_plane(centres, normals, plane)
-    return float(doubled[down & ~inside].sum() / 2.0)
+    return down & ~inside, doubled
+
+
+def component_overhang_mm2(
+    component: Component, cuts: list[CutPlane], overhang_deg: float, bed_z: float = 0.0
+) -> float:
+    """Area (mm^2) of ``component``'s surface facing down more than ``overhang_deg`` (see ``overhanging_faces``)."""
+    mask, doubled = overhanging_faces(component, cuts, overhang_deg, bed_z)
+    return float(doubled[mask].sum() / 2.0)
 
 
 def residual_overhang_mm2(tree: ComponentTree, overhang_deg: float) -> list[float]:

@@ -10,8 +10,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from dataclasses import dataclass
+
 import numpy as np
 
+from pentaslice.fiveaxis.bridges import bridged_mm2
 from pentaslice.fiveaxis.components import Component, ComponentTree, split_components, to_manifold
 from pentaslice.fiveaxis.concavity import concave_joints
 from pentaslice.fiveaxis.normals import prepare_cloud
@@ -23,6 +27,7 @@ from pentaslice.fiveaxis.slide import slide_back
 from pentaslice.fiveaxis.types import CutPlane
 from pentaslice.geometry.types import FloatArray, Mesh, PointCloud
 from pentaslice_contracts.errors import MeshError
+from pentaslice_contracts.profiles import NozzleBody
 from pentaslice_contracts.settings import FiveAxisSettings
 
 SKELETON_SAMPLES = 1000
@@ -88,14 +93,22 @@ def _skeleton_planes(component: Component, settings: FiveAxisSettings, seed: int
 
 
 def segment_branches(
-    mesh: Mesh, settings: FiveAxisSettings, max_tilt_deg: float, cloud: PointCloud | None = None, name: str = "model"
+    mesh: Mesh,
+    settings: FiveAxisSettings,
+    max_tilt_deg: float,
+    cloud: PointCloud | None = None,
+    name: str = "model",
+    body: NozzleBody | None = None,
+    bridge_max_mm: float = 0.0,
 ) -> Segmentation:
     """Components of ``mesh`` (a closed solid in part coordinates on z = 0) for support-free printing.
 
     ``cloud``: the surface as given (a point-cloud input, cleaned and with outward normals); None
-    samples the mesh. ``max_tilt_deg``:
-    the largest build-direction tilt the table reaches. Raises MeshError when the cloud is unusable
-    (see ``prepare_cloud``) or the mesh is not closed.
+    samples the mesh. ``max_tilt_deg``: the largest build-direction tilt the table reaches;
+    ``body``: the nozzle body, whose carriage must clear the table (None: not checked here);
+    ``bridge_max_mm``: flat spans held on two sides up to this long print as bridges. Raises
+    MeshError when the cloud is unusable (see ``prepare_cloud``), the mesh is not closed, or the
+    components would leave surface in the air.
     """
     notes: tuple[str, ...] = ()
     if cloud is None or cloud.normals is None:
@@ -104,10 +117,44 @@ def segment_branches(
     points, normals = cloud.points, cloud.normals  # a loaded cloud was cleaned and oriented then
     assert normals is not None
     joints = concave_joints(points, normals, settings)
-    warnings = list(notes)
+    cut = _cut_at_joints(mesh, joints.planes, joints.seed_resolution_mm, settings, max_tilt_deg, body)
+    first = _flaws(cut.tree, bridge_max_mm, body, settings.collision_clearance_mm)
+    if joints.fold_planes and first[0]:
+        # The joints read as one plane per fold (a π's bar ends, each freed by its own fold) may print
+        # where planes through several folds at once do not: keep the reading with fewer flaws.
+        other = _cut_at_joints(mesh, joints.fold_planes, joints.seed_resolution_mm, settings, max_tilt_deg, body)
+        if _flaws(other.tree, bridge_max_mm, body, settings.collision_clearance_mm) < first:
+            cut = other
+    tree, planes, warnings = cut.tree, cut.planes, [*notes, *cut.warnings]
+    if len(tree.components) == 0:
+        raise MeshError(f"{name}: segmentation left no component to print")
+    overhang = tuple(residual_overhang_mm2(tree, settings.overhang_angle_deg))
+    _refuse_overhangs(tree, name, warnings, bridge_max_mm)
+    return Segmentation(
+        tree, tuple(planes), len(points), joints.supervoxels, len(joints.edge_points), overhang, tuple(warnings)
+    )
+
+
+@dataclass(frozen=True)
+class _Cut:
+    tree: ComponentTree
+    planes: list[CutPlane]
+    warnings: list[str]
+
+
+def _cut_at_joints(
+    mesh: Mesh,
+    joint_planes: Sequence[CutPlane],
+    seed_mm: float,
+    settings: FiveAxisSettings,
+    max_tilt_deg: float,
+    body: NozzleBody | None,
+) -> _Cut:
+    """The components of ``mesh`` cut at ``joint_planes`` and then at its skeletons' turns."""
+    warnings: list[str] = []
     planes: list[CutPlane] = []
-    for plane in joints.planes:
-        if plane.rms_mm > joints.seed_resolution_mm:
+    for plane in joint_planes:
+        if plane.rms_mm > seed_mm:
             # a fold that no plane follows (an organic blob's creases): cutting there would not free a branch
             where = ", ".join(f"{c:.1f}" for c in plane.point)
             warnings.append(
@@ -117,10 +164,16 @@ def segment_branches(
             continue
         reached = _reachable(plane, max_tilt_deg)
         if reached is not None:
-            planes.append(reached)
+            planes.append(reached if body is None else _clear_of_table(reached, body, settings.collision_clearance_mm))
         else:
             warnings.append(_unreachable(plane, max_tilt_deg))
     tree = split_components(mesh, planes)
+    used = [p for p in planes if any(c.plane is p for c in tree.components)]
+    if len(used) < len(planes):
+        # A joint plane that frees no branch (one under a π's bridge) must not take part in sharing out
+        # what lies beyond two sibling planes: cut again without it.
+        warnings.extend(tree.warnings)
+        planes, tree = used, split_components(mesh, used)
     # One skeleton walk per component of the concave split: each walk follows its branch to the end,
     # turning the build direction at every plane it places, so the components those planes make need
     # no second look (their short skeletons would only add noise).
@@ -133,25 +186,77 @@ def segment_branches(
         planes.extend(usable)
         tree = split_components(mesh, planes)
     warnings.extend(tree.warnings)
-    if len(tree.components) == 0:
-        raise MeshError(f"{name}: segmentation left no component to print")
-    overhang = tuple(residual_overhang_mm2(tree, settings.overhang_angle_deg))
-    _refuse_overhangs(tree, name, warnings)
-    return Segmentation(
-        tree, tuple(planes), len(points), joints.supervoxels, len(joints.edge_points), overhang, tuple(warnings)
-    )
+    return _Cut(tree, planes, warnings)
 
 
-def _refuse_overhangs(tree: ComponentTree, name: str, notes: list[str]) -> None:
+def _clear_of_table(plane: CutPlane, body: NozzleBody, clearance_mm: float) -> CutPlane:
+    """``plane`` tilted back, about its point, until the carriage clears the table at the plane's height.
+
+    With the tool tilted by t from the table's normal, the tip at height z over the table puts the
+    lowest point of the carriage's bottom rim at z + L cos t - R sin t (L: cone length, R: carriage
+    radius): a joint near the table (a π's bar ends, 10 mm up) cannot turn as far as one high up.
+    """
+    tilt = float(np.arccos(np.clip(plane.normal[2], -1.0, 1.0)))
+    allowed = _allowed_tilt(float(plane.point[2]), body, clearance_mm)
+    if tilt <= allowed or allowed <= 0.0:
+        return plane
+    side = plane.normal[:2] / max(float(np.hypot(*plane.normal[:2])), 1e-12)
+    normal = np.array([side[0] * np.sin(allowed), side[1] * np.sin(allowed), np.cos(allowed)])
+    return CutPlane(plane.point, normal, plane.kind, plane.fitted_points, plane.rms_mm)
+
+
+def _flaws(
+    tree: ComponentTree, bridge_max_mm: float, body: NozzleBody | None, clearance_mm: float
+) -> tuple[bool, float]:
+    """(whether the components cannot print: surface in the air or a carriage in the table, that surface's mm^2)."""
+    unprintable = _unprintable_by_component(tree, bridge_max_mm)
+    blocked = body is not None and any(_below_table(c, body, clearance_mm) for c in tree.components)
+    return blocked or max(unprintable, default=0.0) > _tolerated_mm2(tree), float(sum(unprintable))
+
+
+def _below_table(component: Component, body: NozzleBody, clearance_mm: float) -> bool:
+    """Whether the carriage would dip into the table while the component's lowest point prints (``_allowed_tilt``)."""
+    tilt = float(np.arccos(np.clip(component.build_direction[2], -1.0, 1.0)))
+    return tilt > _allowed_tilt(float(component.mesh.vertices[:, 2].min()), body, clearance_mm) + 1e-6
+
+
+def _allowed_tilt(height_mm: float, body: NozzleBody, clearance_mm: float) -> float:
+    """The largest tilt (radians) at which the carriage clears the table with the tip ``height_mm`` above it.
+
+    z + L cos t - R sin t >= clearance, written as rho cos(t + phi) with rho = |(L, R)|, phi = atan2(R, L).
+    """
+    length, radius = body.cone_length_mm, body.carriage_radius_mm
+    low = (clearance_mm - height_mm) / float(np.hypot(length, radius))
+    if low <= -1.0:
+        return float(np.pi)
+    return float(np.arccos(min(low, 1.0))) - float(np.arctan2(radius, length))
+
+
+def _unprintable_by_component(tree: ComponentTree, bridge_max_mm: float) -> list[float]:
+    """Per component, the surface beyond PRINTABLE_OVERHANG_DEG that does not print as a bridge (mm^2)."""
+    cuts = [c.plane for c in tree.components if c.plane is not None]
+    steep = residual_overhang_mm2(tree, PRINTABLE_OVERHANG_DEG)
+    return [
+        max(0.0, area - (bridged_mm2(c, cuts, PRINTABLE_OVERHANG_DEG, bridge_max_mm) if area > 0.0 else 0.0))
+        for c, area in zip(tree.components, steep, strict=True)
+    ]
+
+
+def _tolerated_mm2(tree: ComponentTree) -> float:
+    area = sum(_surface_mm2(c.mesh) for c in tree.components)
+    return max(MIN_UNPRINTABLE_MM2, UNPRINTABLE_SHARE * area)
+
+
+def _refuse_overhangs(tree: ComponentTree, name: str, notes: list[str], bridge_max_mm: float) -> None:
     """MeshError when the components leave surface that would print in the air.
 
     Beyond PRINTABLE_OVERHANG_DEG from its own component's direction a surface cannot be printed
-    without support; printing it anyway would be a wrong print, so the job fails and says why.
+    without support, unless it is a flat span its component bridges; printing it anyway would be a
+    wrong print, so the job fails and says why.
     """
-    unprintable = residual_overhang_mm2(tree, PRINTABLE_OVERHANG_DEG)
-    area = sum(_surface_mm2(c.mesh) for c in tree.components)
+    unprintable = _unprintable_by_component(tree, bridge_max_mm)
     worst = int(np.argmax(unprintable))
-    if unprintable[worst] <= max(MIN_UNPRINTABLE_MM2, UNPRINTABLE_SHARE * area):
+    if unprintable[worst] <= _tolerated_mm2(tree):
         return
     reasons = [n for n in notes if "beyond its" in n][:1]
     why = (

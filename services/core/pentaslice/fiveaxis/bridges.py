@@ -1,0 +1,81 @@
+"""Bridges inside a component: flat ceilings its own material holds on two sides, within the bridge length.
+
+A component prints planar layers, and the path stage prints a flat span over air that the layer
+below holds on two sides as a bridge (straight lines anchor to anchor, ``stages/paths/bridges``),
+as in 3-axis printing. Such a ceiling (the span between a π's legs) needs no cut and no support,
+so it must not count as surface that would print in the air. The rule is the support stage's
+(``stages/supports/bridges``), seen in the component's own frame: a span is bridged when the
+section just under it holds its rim in two separate places, or nearly all round, and none of it is
+farther than half the bridge length from where it is held.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import manifold3d as mf
+import numpy as np
+import shapely
+
+from pentaslice.fiveaxis.components import Component, to_manifold
+from pentaslice.fiveaxis.frames import frame_rotation
+from pentaslice.fiveaxis.overhang import overhanging_faces
+from pentaslice.fiveaxis.types import CutPlane
+
+FLAT_DEG = 10.0
+"""Only ceilings within this angle of flat are bridged (as in the support stage): bridge lines lie in one layer."""
+LEVEL_MM = 0.05
+"""Flat faces this close in height belong to one ceiling."""
+BELOW_MM = 0.1
+"""The section this far under a ceiling is what holds it."""
+RIM_MM = 0.5
+"""The rim of a span: material within this distance of it holds it."""
+ENCLOSED_SHARE = 0.9
+"""A span whose rim rests on material for this share is held all round (a roof over a hole)."""
+REACH_SLACK_MM = 0.05
+
+
+def bridged_mm2(component: Component, cuts: list[CutPlane], overhang_deg: float, bridge_max_mm: float) -> float:
+    """Area (mm^2) of ``component``'s faces overhanging more than ``overhang_deg`` that print as bridges."""
+    mask, _ = overhanging_faces(component, cuts, overhang_deg)
+    if bridge_max_mm <= 0.0 or not mask.any():
+        return 0.0
+    rotation = frame_rotation(component.build_direction)
+    tri = component.mesh.triangles[mask] @ rotation.T  # in the frame: the build direction is +Z
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normal_z = cross[:, 2] / np.maximum(np.linalg.norm(cross, axis=1), 1e-300)
+    flat = normal_z < -np.cos(np.radians(FLAT_DEG))
+    if not flat.any():
+        return 0.0
+    tri = tri[flat]
+    level = np.round(tri[:, :, 2].mean(axis=1) / LEVEL_MM).astype(np.int64)
+    solid = to_manifold(component.mesh).transform(np.column_stack([rotation, np.zeros(3)]))
+    total = 0.0
+    for value in np.unique(level):
+        faces = tri[level == value]
+        ceiling = shapely.union_all(shapely.polygons(faces[:, :, :2]))
+        below = _section(solid, float(faces[:, :, 2].min()) - BELOW_MM)
+        for span in getattr(ceiling, "geoms", [ceiling]):
+            if span.area > 0.0 and _held(span, below, bridge_max_mm):
+                total += float(span.area)
+    return total
+
+
+def _section(solid: mf.Manifold, z: float) -> shapely.Geometry:
+    """The solid's section at height ``z`` of its frame, as shapely geometry (even-odd rings)."""
+    rings = [np.asarray(r) for r in solid.slice(z).to_polygons() if len(r) >= 3]
+    if not rings:
+        return shapely.Polygon()
+    return functools.reduce(shapely.symmetric_difference, [shapely.Polygon(r).buffer(0) for r in rings])
+
+
+def _held(span: shapely.Geometry, below: shapely.Geometry, bridge_max_mm: float) -> bool:
+    rim = span.buffer(RIM_MM).difference(span)
+    anchors = rim.intersection(below)
+    if anchors.is_empty:
+        return False
+    pieces = [g for g in getattr(anchors, "geoms", [anchors]) if g.area > 1e-3]
+    if len(pieces) < 2 and anchors.area < ENCLOSED_SHARE * rim.area:
+        return False
+    far = span.difference(anchors.buffer(bridge_max_mm / 2.0 + REACH_SLACK_MM))
+    return bool(far.area <= 1e-3)
