@@ -86,6 +86,8 @@ SHARED_WEIGHT = 0.25
 # fold), and never fewer than a handful.
 MIN_FOLD_SEEDS = 2.0
 MIN_PLANE_POINTS = 6
+MAX_FOLD_PLANES = 8
+"""More separate straight folds than this are not read fold by fold: each plane is a cut to try."""
 HYPOTHESES = 600
 REFINE_ROUNDS = 2
 LOCAL_NEIGHBOURS = 24
@@ -106,8 +108,8 @@ class ConcaveJoints:
     no plane explains it; clamped: per plane, whether its normal was tilted back to the tilt limit;
     fitted_normals: (k, 3) float64 unit, the planes' normals as fitted, before the tilt limit;
     supervoxels: how many supervoxels there were; voxel_resolution_mm, seed_resolution_mm: the resolutions used.
-    fold_planes: the other reading of the same joints, one plane per separate fold (``_fold_planes``):
-    empty when no plane's group holds separate folds.
+    fold_planes: the other reading of the same joints, one plane per separate straight fold
+    (``_fold_planes``): empty when no plane's group holds separate straight folds, or too many.
     """
 
     planes: tuple[CutPlane, ...]
@@ -278,7 +280,7 @@ def _fit(points: FloatArray, bisectors: FloatArray, band: float, leaves: Voxels)
     """Plane (centre, unit normal) through ``points`` (k, 3); a straight group takes its fold's bisector."""
     centre = points.mean(axis=0)
     _, spread, axes = np.linalg.svd(points - centre, full_matrices=False)
-    if spread[1] / np.sqrt(len(points)) > band:
+    if spread[1] / np.sqrt(len(points)) > band:  # not one straight fold (``_straight``)
         return centre, axes[2]
     line = axes[0]
     principal = _face_bisector(points, centre, line, band, leaves)
@@ -468,6 +470,8 @@ def _fold_planes(
     for group in range(int(groups.max(initial=-1)) + 1):
         members = np.flatnonzero(groups == group)
         pieces = _separate_folds(folds.points[members], cells.seed_resolution_mm)
+        if len(pieces) > 1 and not all(_straight(folds.points[members[p]], band) for p in pieces):
+            pieces = [np.arange(len(members))]  # a ring broken by noise, not separate straight folds
         split |= len(pieces) > 1
         for piece in pieces:
             at = members[piece]
@@ -475,7 +479,7 @@ def _fold_planes(
             centres.append(centre)
             normals.append(normal)
             owned.append(at)
-    if not split:
+    if not split or len(centres) > MAX_FOLD_PLANES:
         return []
     centre_array = np.array(centres)
     oriented = _orient(np.array(normals), centre_array, cells, base, band)
@@ -486,6 +490,12 @@ def _fold_planes(
         rms = float(np.sqrt(np.mean(offsets**2)))
         planes.append(CutPlane(centre_array[i], limited[i], "concave", fitted_points=len(at), rms_mm=rms))
     return planes
+
+
+def _straight(points: FloatArray, band: float) -> bool:
+    """Whether ``points`` (k, 3) lie along one line, within the inlier band (``_fit``'s test)."""
+    spread = np.linalg.svd(points - points.mean(axis=0), compute_uv=False)
+    return bool(spread[1] / np.sqrt(len(points)) <= band)
 
 
 def _separate_folds(points: FloatArray, link_mm: float) -> list[IntArray]:
