@@ -56,7 +56,7 @@ def inputs(models: Path) -> dict[str, Callable[[], tuple[str, bytes]]]:
     out: dict[str, Callable[[], tuple[str, bytes]]] = {}
     for name, make in meshes.items():
         out[name] = lambda name=name, make=make: (f"{name}.stl", stl_bytes(make()))
-    for name in ("gamma", "y55", "spiral", "y_shape"):
+    for name in ("gamma", "y55", "spiral", "y_shape", "pi_3mm"):
         make = meshes[name]
 
         def with_normals(name: str = name, make: Callable[[], Mesh] = make) -> tuple[str, bytes]:

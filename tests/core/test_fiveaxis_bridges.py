@@ -10,7 +10,7 @@ from pentaslice.fiveaxis.bridges import bridged_mm2
 from pentaslice.fiveaxis.components import Component
 from pentaslice.fiveaxis.types import CutPlane
 from pentaslice.geometry.types import Mesh
-from pentaslice.stages.segment.stage import PRINTABLE_OVERHANG_DEG, _allowed_tilt, _clear_of_table
+from pentaslice.stages.segment.stage import FOLD_DEPTH_MM, PRINTABLE_OVERHANG_DEG, _allowed_tilt, _clear_of_table
 from pentaslice_contracts import load_profile
 
 UP = np.array([0.0, 0.0, 1.0])
@@ -66,8 +66,8 @@ def test_the_carriage_limits_the_tilt_of_a_joint_near_the_table() -> None:
     assert 10.0 + body.cone_length_mm * np.cos(t) - body.carriage_radius_mm * np.sin(t) == pytest.approx(0.5)
     assert _allowed_tilt(40.0, body, 0.5) == pytest.approx(np.pi)  # high up, any tilt clears the table
     low = CutPlane(np.array([0.0, 0.0, 10.0]), np.array([-1.0, 0.0, 1.0]), "concave")
-    tilted = _clear_of_table(low, body, 0.5)
-    assert np.degrees(np.arccos(tilted.normal[2])) == pytest.approx(allowed)
+    tilted = _clear_of_table(low, body, 0.5)  # allowing for the fold's lowest point below its plane's point
+    assert np.arccos(tilted.normal[2]) == pytest.approx(_allowed_tilt(10.0 - FOLD_DEPTH_MM, body, 0.5))
     assert tilted.normal[0] < 0.0 and abs(tilted.normal[1]) < 1e-12  # tilted back in its own vertical plane
     high = CutPlane(np.array([0.0, 0.0, 30.0]), np.array([-1.0, 0.0, 1.0]), "concave")
     assert _clear_of_table(high, body, 0.5) is high

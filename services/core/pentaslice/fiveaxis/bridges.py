@@ -22,10 +22,11 @@ from pentaslice.fiveaxis.frames import frame_rotation
 from pentaslice.fiveaxis.overhang import overhanging_faces
 from pentaslice.fiveaxis.types import CutPlane
 
-FLAT_DEG = 10.0
-"""Only ceilings within this angle of flat are bridged (as in the support stage): bridge lines lie in one layer."""
-LEVEL_MM = 0.05
-"""Flat faces this close in height belong to one ceiling."""
+CEILING_SPREAD_MM = 1.0
+"""A ceiling is bridged only if it is this flat: bridge lines lie in one layer. Its facets may tilt
+(a scan's ripples), so this, not each facet's angle as in the support stage, says what is flat."""
+LEVEL_GAP_MM = 0.3
+"""Flat faces whose heights leave no gap wider than this belong to one ceiling (more than a scan's ripples)."""
 BELOW_MM = 0.1
 """The section this far under a ceiling is what holds it."""
 RIM_MM = 0.5
@@ -42,17 +43,17 @@ def bridged_mm2(component: Component, cuts: list[CutPlane], overhang_deg: float,
         return 0.0
     rotation = frame_rotation(component.build_direction)
     tri = component.mesh.triangles[mask] @ rotation.T  # in the frame: the build direction is +Z
-    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    normal_z = cross[:, 2] / np.maximum(np.linalg.norm(cross, axis=1), 1e-300)
-    flat = normal_z < -np.cos(np.radians(FLAT_DEG))
-    if not flat.any():
-        return 0.0
-    tri = tri[flat]
-    level = np.round(tri[:, :, 2].mean(axis=1) / LEVEL_MM).astype(np.int64)
+    height = tri[:, :, 2].mean(axis=1)
+    order = np.argsort(height)
+    # ceilings: runs of heights without a gap of LEVEL_GAP_MM (a scan's rippled ceiling is one)
+    level = np.empty(len(height), dtype=np.int64)
+    level[order] = np.concatenate([[0], np.cumsum(np.diff(height[order]) > LEVEL_GAP_MM)])
     solid = to_manifold(component.mesh).transform(np.column_stack([rotation, np.zeros(3)]))
     total = 0.0
     for value in np.unique(level):
         faces = tri[level == value]
+        if np.ptp(faces[:, :, 2]) > CEILING_SPREAD_MM:
+            continue  # a sloped ceiling: bridge lines lie in one layer
         ceiling = shapely.union_all(shapely.polygons(faces[:, :, :2]))
         below = _section(solid, float(faces[:, :, 2].min()) - BELOW_MM)
         for span in getattr(ceiling, "geoms", [ceiling]):

@@ -9,6 +9,9 @@ from pentaslice.fiveaxis.components import ON_PLANE_MM, Component, ComponentTree
 from pentaslice.fiveaxis.types import CutPlane
 from pentaslice.geometry.types import FloatArray
 
+BED_LAYER_MM = 0.2
+"""Downward faces this close to the bed rest on it (a first layer's height)."""
+
 
 def _on_plane(centres: FloatArray, normals: FloatArray, plane: CutPlane) -> NDArray[np.bool_]:
     """Faces lying in ``plane`` (a cut face: inside the finished part, not an overhang)."""
@@ -25,7 +28,7 @@ def overhanging_faces(
 
     A face overhangs when it is tilted more than ``overhang_deg`` from a wall parallel to the build
     direction (0: a wall, 90: a ceiling). Faces on a cut plane (the component's base, its children's
-    bases) and faces on the bed do not count.
+    bases) and downward faces within BED_LAYER_MM of the bed do not count.
     """
     tri = component.mesh.triangles
     cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
@@ -34,7 +37,8 @@ def overhanging_faces(
     centres = tri.mean(axis=1)
     # tilted theta from vertical, a face's normal makes n . d = -sin(theta) with the build direction
     down = normals @ component.build_direction < -np.sin(np.radians(overhang_deg)) - 1e-9
-    on_bed = (np.abs(centres[:, 2] - bed_z) < 10 * ON_PLANE_MM) & (normals[:, 2] < -1.0 + 1e-6)
+    # the first layer is printed on the bed: a scan's reconstructed base is flat only to within that
+    on_bed = (centres[:, 2] - bed_z < BED_LAYER_MM) & (normals[:, 2] < 0.0)
     inside = on_bed
     for plane in cuts:
         inside = inside | _on_plane(centres, normals, plane)

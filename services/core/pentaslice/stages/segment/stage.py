@@ -44,6 +44,8 @@ TURN_SLACK_DEG = 2.0
 the limit turns by exactly the limit, and skeleton noise must not decide whether it is cut."""
 
 
+FOLD_DEPTH_MM = 0.5
+"""A joint's lowest point may lie this far below its plane's point (a scan's fold is a noisy band)."""
 REACH_SLACK_DEG = 5.0
 """A plane this far past the tilt limit is fitting noise (a skeleton's direction wobbles): it is tilted
 back onto the limit rather than dropped."""
@@ -197,7 +199,7 @@ def _clear_of_table(plane: CutPlane, body: NozzleBody, clearance_mm: float) -> C
     radius): a joint near the table (a π's bar ends, 10 mm up) cannot turn as far as one high up.
     """
     tilt = float(np.arccos(np.clip(plane.normal[2], -1.0, 1.0)))
-    allowed = _allowed_tilt(float(plane.point[2]), body, clearance_mm)
+    allowed = _allowed_tilt(float(plane.point[2]) - FOLD_DEPTH_MM, body, clearance_mm)
     if tilt <= allowed or allowed <= 0.0:
         return plane
     side = plane.normal[:2] / max(float(np.hypot(*plane.normal[:2])), 1e-12)
