@@ -91,7 +91,8 @@ def _orient_overrides(args: argparse.Namespace) -> dict[str, Any]:
     return overrides
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(plugins: bool = True) -> argparse.ArgumentParser:
+    """The CLI's parser; ``plugins``: also the installed parts' commands (loading them imports their packages)."""
     parser = _Parser(prog="pentaslice", description="Pentaslice: slice meshes into G-code for FFF printers.")
     parser.add_argument("--version", action="version", version=f"pentaslice {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -122,7 +123,8 @@ def build_parser() -> argparse.ArgumentParser:
     st = sub.add_parser("settings", help="list every setting, or print the JSON schema")
     st.add_argument("--schema", action="store_true", help="print the settings JSON schema")
     _orient_args(sub.add_parser("orient", help="rank build directions of a model by support, time, surface..."))
-    _add_plugin_commands(sub)
+    if plugins:
+        _add_plugin_commands(sub)
     return parser
 
 
@@ -386,7 +388,10 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    words = list(sys.argv[1:] if argv is None else argv)
+    command = next((w for w in words if not w.startswith("-")), None)
+    # a built-in command needs no plugin: loading them (the worker, the simulator) costs 20 ms a run
+    args = build_parser(plugins=command not in COMMANDS).parse_args(words)
     try:
         handler = getattr(args, "handler", None) or COMMANDS[args.command]
         return int(handler(args))
