@@ -19,7 +19,7 @@ from pentaslice.fiveaxis.bridges import bridged_mm2
 from pentaslice.fiveaxis.components import Component, ComponentTree, split_components, to_manifold
 from pentaslice.fiveaxis.concavity import concave_joints
 from pentaslice.fiveaxis.normals import prepare_cloud
-from pentaslice.fiveaxis.overhang import residual_overhang_mm2
+from pentaslice.fiveaxis.overhang import component_overhang_mm2, residual_overhang_mm2
 from pentaslice.fiveaxis.sampling import sample_surface
 from pentaslice.fiveaxis.segmentation import Segmentation
 from pentaslice.fiveaxis.skeleton import l1_medial_skeleton, turn_planes
@@ -46,6 +46,8 @@ the limit turns by exactly the limit, and skeleton noise must not decide whether
 
 FOLD_DEPTH_MM = 0.5
 """A joint's lowest point may lie this far below its plane's point (a scan's fold is a noisy band)."""
+MIN_TURN_OVERHANG_MM2 = 1.0
+"""Less surface than this beyond the turn limit is fitting noise at a cut, not a turning branch."""
 REACH_SLACK_DEG = 5.0
 """A plane this far past the tilt limit is fitting noise (a skeleton's direction wobbles): it is tilted
 back onto the limit rather than dropped."""
@@ -179,7 +181,9 @@ def _cut_at_joints(
     # One skeleton walk per component of the concave split: each walk follows its branch to the end,
     # turning the build direction at every plane it places, so the components those planes make need
     # no second look (their short skeletons would only add noise).
-    found = [p for c in tree.components for p in _skeleton_planes(c, settings, 0)]
+    cuts = [c.plane for c in tree.components if c.plane is not None]
+    turning = [c for c in tree.components if _may_turn(c, cuts, settings)]
+    found = [p for c in turning for p in _skeleton_planes(c, settings, 0)]
     new = [p for p in found if not any(_same_plane(p, q) for q in planes)]
     turned = [_reachable(p, max_tilt_deg) for p in new]
     warnings.extend(_unreachable(p, max_tilt_deg) for p, r in zip(new, turned, strict=True) if r is None)
@@ -189,6 +193,16 @@ def _cut_at_joints(
         tree = split_components(mesh, planes)
     warnings.extend(tree.warnings)
     return _Cut(tree, planes, warnings)
+
+
+def _may_turn(component: Component, cuts: list[CutPlane], settings: FiveAxisSettings) -> bool:
+    """Whether ``component`` has surface a skeleton cut could free: facing down beyond the turn limit.
+
+    A branch that turns past the limit from its build direction faces down past it on its underside;
+    one that does nothing of the kind needs no skeleton (1-2 s of L1-medial contraction each).
+    """
+    limit = settings.skeleton_turn_deg - TURN_SLACK_DEG
+    return component_overhang_mm2(component, cuts, limit) > MIN_TURN_OVERHANG_MM2
 
 
 def _clear_of_table(plane: CutPlane, body: NozzleBody, clearance_mm: float) -> CutPlane:
