@@ -8,9 +8,10 @@ import pytest
 
 from pentaslice.fiveaxis.bridges import bridged_mm2
 from pentaslice.fiveaxis.components import Component
+from pentaslice.fiveaxis.table_clearance import FOLD_DEPTH_MM, allowed_tilt, clear_of_table
 from pentaslice.fiveaxis.types import CutPlane
 from pentaslice.geometry.types import Mesh
-from pentaslice.stages.segment.stage import FOLD_DEPTH_MM, PRINTABLE_OVERHANG_DEG, _allowed_tilt, _clear_of_table
+from pentaslice.stages.segment.stage import PRINTABLE_OVERHANG_DEG
 from pentaslice_contracts import load_profile
 
 UP = np.array([0.0, 0.0, 1.0])
@@ -60,14 +61,14 @@ def test_bridges_are_found_in_the_component_s_own_frame() -> None:
 
 def test_the_carriage_limits_the_tilt_of_a_joint_near_the_table() -> None:
     body = load_profile("five-axis-ac").nozzle_body  # cone 8 mm long, carriage radius 25 mm
-    allowed = np.degrees(_allowed_tilt(10.0, body, 0.5))
+    allowed = np.degrees(allowed_tilt(10.0, body, 0.5))
     assert allowed == pytest.approx(38.9, abs=0.1)
     t = np.radians(allowed)  # at that tilt the carriage's rim just keeps its clearance
     assert 10.0 + body.cone_length_mm * np.cos(t) - body.carriage_radius_mm * np.sin(t) == pytest.approx(0.5)
-    assert _allowed_tilt(40.0, body, 0.5) == pytest.approx(np.pi)  # high up, any tilt clears the table
+    assert allowed_tilt(40.0, body, 0.5) == pytest.approx(np.pi)  # high up, any tilt clears the table
     low = CutPlane(np.array([0.0, 0.0, 10.0]), np.array([-1.0, 0.0, 1.0]), "concave")
-    tilted = _clear_of_table(low, body, 0.5)  # allowing for the fold's lowest point below its plane's point
-    assert np.arccos(tilted.normal[2]) == pytest.approx(_allowed_tilt(10.0 - FOLD_DEPTH_MM, body, 0.5))
+    tilted = clear_of_table(low, body, 0.5)  # allowing for the fold's lowest point below its plane's point
+    assert np.arccos(tilted.normal[2]) == pytest.approx(allowed_tilt(10.0 - FOLD_DEPTH_MM, body, 0.5))
     assert tilted.normal[0] < 0.0 and abs(tilted.normal[1]) < 1e-12  # tilted back in its own vertical plane
     high = CutPlane(np.array([0.0, 0.0, 30.0]), np.array([-1.0, 0.0, 1.0]), "concave")
-    assert _clear_of_table(high, body, 0.5) is high
+    assert clear_of_table(high, body, 0.5) is high

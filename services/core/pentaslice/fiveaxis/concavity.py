@@ -29,12 +29,10 @@ equations) and fails for vertical planes. A group along one straight fold (the i
 Γ) fixes only the plane's axis: its normal is then the bisector of the two faces meeting there,
 from the normals of the leaves just off the fold (``_face_bisector``), or the pairs' n1 - n2.
 
-Orientation: a normal points into the branch, away from the base: the cloud's lowest points
-(those on the bed) lie on its negative side; for a plane through the base itself, it points to
-the side that holds less of the cloud. Tilt limit: a joint hangs from the nearest other plane
-whose positive side holds its centre (that plane's centre being on its negative side), or from
-the base; its normal is tilted back, about its centre, to ``tilt_limit_deg`` from its parent's
-normal (+Z for the base).
+A second reading of the same edge points, one plane per separate straight fold of a group
+(``fold_planes``), is offered for the segmentation to try when the first does not print.
+
+Orientation and tilt limits: ``joint_tilts``.
 """
 
 from __future__ import annotations
@@ -47,6 +45,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from pentaslice.fiveaxis.joint_tilts import base_point, limit_tilts, orient_normals, signed_distances
 from pentaslice.fiveaxis.supervoxels import Supervoxels, supervoxels
 from pentaslice.fiveaxis.types import CutPlane
 from pentaslice.fiveaxis.voxels import Voxels
@@ -93,9 +92,6 @@ REFINE_ROUNDS = 2
 LOCAL_NEIGHBOURS = 24
 # Hypotheses are scored on at most this many edge points (a random subset), bounding memory.
 MAX_SCORED_POINTS = 4_000
-# The base: points this close to the lowest point, as a fraction of the part's height.
-BASE_BAND_FRACTION = 0.02
-_UP = np.array([0.0, 0.0, 1.0])
 
 
 @dataclass(frozen=True)
@@ -200,7 +196,7 @@ def _hypotheses(points: FloatArray, rng: np.random.Generator) -> tuple[FloatArra
 def _along(folds: Folds, centres: FloatArray, normals: FloatArray, band: float) -> BoolArray:
     """Mask (h, m): the edge points within ``band`` of each plane whose fold runs in it, not across it."""
     runs_in = np.abs(normals @ folds.tangents.T) <= FOLD_CROSSING
-    result: BoolArray = (np.abs(_sides(folds.points, centres, normals)) <= band) & runs_in
+    result: BoolArray = (np.abs(signed_distances(folds.points, centres, normals)) <= band) & runs_in
     return result
 
 
@@ -224,27 +220,11 @@ def _refine(folds: Folds, centres: FloatArray, normals: FloatArray, band: float)
     return centres + origin, normals
 
 
-def _sides(points: FloatArray, centres: FloatArray, normals: FloatArray) -> FloatArray:
-    """Signed distances (h, m) mm of m points from h planes."""
-    result: FloatArray = points @ normals.T - np.sum(centres * normals, axis=1)
-    return result.T
-
-
-def _orient(normals: FloatArray, centres: FloatArray, cloud: Supervoxels, base: FloatArray, band: float) -> FloatArray:
-    """Flip normals (h, 3) so that the base lies behind them (see the module doc)."""
-    base_side = np.sum((base - centres) * normals, axis=1)
-    mass = cloud.point_counts.astype(np.float64)
-    ahead = (_sides(cloud.centroids, centres, normals) > 0.0) @ mass
-    less_ahead = ahead <= 0.5 * mass.sum()
-    flip = np.where(np.abs(base_side) > band, base_side > 0.0, ~less_ahead)
-    return np.where(flip[:, None], -normals, normals)
-
-
 def _penalties(
     points: FloatArray, centres: FloatArray, normals: FloatArray, inliers: BoolArray, band: float
 ) -> FloatArray:
     """Per hypothesis (h,), the edge points it leaves on its child side within the reach of its own ring."""
-    sides = _sides(points, centres, normals)
+    sides = signed_distances(points, centres, normals)
     squared = np.sum(points**2, axis=1)[None] - 2.0 * centres @ points.T + np.sum(centres**2, axis=1)[:, None]
     lateral = np.sqrt(np.maximum(squared - sides * sides, 0.0))
     reach = np.where(inliers, lateral, 0.0).max(axis=1)[:, None]
@@ -316,54 +296,6 @@ def _face_bisector(
     return result
 
 
-def _clamp(normal: FloatArray, reference: FloatArray, limit_deg: float) -> tuple[FloatArray, bool]:
-    """``normal`` tilted back towards ``reference`` (both unit) to at most ``limit_deg`` from it."""
-    cosine = float(np.dot(normal, reference))
-    if cosine >= np.cos(np.radians(limit_deg)) - 1e-12:
-        return normal, False
-    across = normal - cosine * reference
-    if np.linalg.norm(across) < 1e-9:  # straight against the reference: any way to tilt will do
-        across = np.cross(reference, _UP if abs(reference[2]) < 0.9 else np.array([1.0, 0.0, 0.0]))
-    across = across / np.linalg.norm(across)
-    limit = np.radians(limit_deg)
-    return np.cos(limit) * reference + np.sin(limit) * across, True
-
-
-def _parents(centres: FloatArray, normals: FloatArray, band: float) -> list[int]:
-    """Per plane, the plane it hangs from (module doc), -1 for the base."""
-    sides = _sides(centres, centres, normals)  # sides[j, i]: plane i's centre seen from plane j
-    parents: list[int] = []
-    for i in range(len(centres)):
-        above = [j for j in range(len(centres)) if j != i and sides[j, i] > band and sides[i, j] < -band]
-        parents.append(min(above, key=lambda j: float(sides[j, i])) if above else -1)
-    return parents
-
-
-def _limit_tilts(
-    centres: FloatArray, normals: FloatArray, limit_deg: float, band: float
-) -> tuple[FloatArray, list[bool]]:
-    """Normals clamped to ``limit_deg`` from their parents' (+Z for the base), parents first; and which were."""
-    parents = _parents(centres, normals, band)
-    out = normals.copy()
-    clamped = [False] * len(normals)
-    done: set[int] = set()
-    while len(done) < len(normals):  # parents first; a cycle of parents (never seen) falls back to +Z
-        ready = [i for i in range(len(normals)) if i not in done and (parents[i] < 0 or parents[i] in done)]
-        for i in ready or [min(set(range(len(normals))) - done)]:
-            reference = out[parents[i]] if parents[i] in done else _UP
-            out[i], clamped[i] = _clamp(normals[i], reference, limit_deg)
-            done.add(i)
-    return out, clamped
-
-
-def _base(points: FloatArray) -> FloatArray:
-    """(3,) mm: the centroid of the points that stand on the bed."""
-    z = points[:, 2]
-    low = z <= z.min() + BASE_BAND_FRACTION * max(float(np.ptp(z)), 1e-9)
-    result: FloatArray = points[low].mean(axis=0)
-    return result
-
-
 def concave_joints(points: FloatArray, normals: FloatArray, settings: FiveAxisSettings) -> ConcaveJoints:
     """Segmentation planes at the concave joints of ``points`` (n, 3) float64 mm with outward unit ``normals`` (n, 3).
 
@@ -380,8 +312,8 @@ def concave_joints(points: FloatArray, normals: FloatArray, settings: FiveAxisSe
     groups = np.full(len(edge_points), -1, dtype=np.int64)
     alternative: list[CutPlane] = []
     if len(edge_points) >= MIN_PLANE_POINTS:
-        planes, clamped, fitted, groups = _planes(folds, cells, _base(points), settings)
-        alternative = _fold_planes(folds, groups, cells, _base(points), settings)
+        planes, clamped, fitted, groups = _planes(folds, cells, base_point(points), settings)
+        alternative = _fold_planes(folds, groups, cells, base_point(points), settings)
     for array in (edge_points, groups, fitted):
         array.flags.writeable = False
     return ConcaveJoints(
@@ -409,11 +341,11 @@ def _select(folds: Folds, cells: Supervoxels, base: FloatArray, band: float) -> 
         centre, normal = _fit(folds.points, folds.bisectors, band, cells.voxels)
         centres, normals = centre[None], normal[None]
     centres, normals = _refine(folds, centres, normals, band)
-    normals = _orient(normals, centres, cells, base, band)
+    normals = orient_normals(normals, centres, cells, base, band)
     penalties = _penalties(folds.points, centres, normals, _along(folds, centres, normals, band), band)
     least = MIN_FOLD_SEEDS * cells.seed_resolution_mm / cells.voxel_resolution_mm
     explained = _along(folds, centres, normals, COVER_BANDS * band)
-    near = np.abs(_sides(folds.points, centres, normals)) <= COVER_BANDS * band
+    near = np.abs(signed_distances(folds.points, centres, normals)) <= COVER_BANDS * band
     chosen = _choose(explained, near, penalties, max(float(MIN_PLANE_POINTS), least * kept))
     return centres[chosen], normals[chosen]
 
@@ -428,16 +360,16 @@ def _planes(
     if not len(centres):
         return [], [], np.zeros((0, 3)), np.full(len(points), -1, dtype=np.int64)
     for _ in range(GROUP_ROUNDS):
-        members = np.abs(_sides(points, centres, normals)) <= GROUP_BANDS * band
+        members = np.abs(signed_distances(points, centres, normals)) <= GROUP_BANDS * band
         fits = [_fit(points[mask], bisectors[mask], band, cells.voxels) for mask in members]
         centres = np.array([centre for centre, _ in fits])
         normals = np.array([normal for _, normal in fits])
-    normals = _orient(normals, centres, cells, base, band)
-    offsets = np.abs(_sides(points, centres, normals))
+    normals = orient_normals(normals, centres, cells, base, band)
+    offsets = np.abs(signed_distances(points, centres, normals))
     members = offsets <= GROUP_BANDS * band
     groups = np.where(members.any(axis=0), np.where(members, offsets, np.inf).argmin(axis=0), -1).astype(np.int64)
-    limited, clamped = _limit_tilts(centres, normals, settings.tilt_limit_deg, band)
-    distance = np.abs(_sides(points, centres, limited))
+    limited, clamped = limit_tilts(centres, normals, settings.tilt_limit_deg, band)
+    distance = np.abs(signed_distances(points, centres, limited))
     planes = [
         CutPlane(
             point=centres[i],
@@ -482,11 +414,11 @@ def _fold_planes(
     if not split or len(centres) > MAX_FOLD_PLANES:
         return []
     centre_array = np.array(centres)
-    oriented = _orient(np.array(normals), centre_array, cells, base, band)
-    limited, _ = _limit_tilts(centre_array, oriented, settings.tilt_limit_deg, band)
+    oriented = orient_normals(np.array(normals), centre_array, cells, base, band)
+    limited, _ = limit_tilts(centre_array, oriented, settings.tilt_limit_deg, band)
     planes = []
     for i, at in enumerate(owned):
-        offsets = _sides(folds.points[at], centre_array[i : i + 1], limited[i : i + 1])
+        offsets = signed_distances(folds.points[at], centre_array[i : i + 1], limited[i : i + 1])
         rms = float(np.sqrt(np.mean(offsets**2)))
         planes.append(CutPlane(centre_array[i], limited[i], "concave", fitted_points=len(at), rms_mm=rms))
     return planes

@@ -43,6 +43,17 @@ class CutPlane:
         object.__setattr__(self, "point", _vector(self.point, unit=False))
         object.__setattr__(self, "normal", _vector(self.normal, unit=True))
 
+    @property
+    def tilt_rad(self) -> float:
+        """The angle of the normal from +Z: the table tilt that turns the child upright."""
+        return float(np.arccos(np.clip(self.normal[2], -1.0, 1.0)))
+
+    def tilted_to(self, tilt_rad: float) -> CutPlane:
+        """The plane turned about its point, within its normal's vertical plane, to ``tilt_rad`` from +Z."""
+        side = self.normal[:2] / max(float(np.hypot(*self.normal[:2])), 1e-12)
+        normal = np.array([side[0] * np.sin(tilt_rad), side[1] * np.sin(tilt_rad), np.cos(tilt_rad)])
+        return CutPlane(self.point, normal, self.kind, self.fitted_points, self.rms_mm)
+
     def side(self, points: FloatArray) -> FloatArray:
         """Signed distance (n,) float64 mm of ``points`` ((n, 3) mm) from the plane, > 0 on the child's side."""
         return (np.asarray(points, dtype=np.float64) - self.point) @ self.normal

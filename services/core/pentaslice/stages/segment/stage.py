@@ -24,6 +24,7 @@ from pentaslice.fiveaxis.sampling import sample_surface
 from pentaslice.fiveaxis.segmentation import Segmentation
 from pentaslice.fiveaxis.skeleton import l1_medial_skeleton, turn_planes
 from pentaslice.fiveaxis.slide import slide_back
+from pentaslice.fiveaxis.table_clearance import below_table, clear_of_table
 from pentaslice.fiveaxis.types import CutPlane
 from pentaslice.geometry.types import FloatArray, Mesh, PointCloud
 from pentaslice_contracts.errors import MeshError
@@ -44,8 +45,6 @@ TURN_SLACK_DEG = 2.0
 the limit turns by exactly the limit, and skeleton noise must not decide whether it is cut."""
 
 
-FOLD_DEPTH_MM = 0.5
-"""A joint's lowest point may lie this far below its plane's point (a scan's fold is a noisy band)."""
 MIN_TURN_OVERHANG_MM2 = 1.0
 """Less surface than this beyond the turn limit is fitting noise at a cut, not a turning branch."""
 REACH_SLACK_DEG = 5.0
@@ -55,15 +54,12 @@ back onto the limit rather than dropped."""
 
 def _reachable(plane: CutPlane, tilt_limit_deg: float) -> CutPlane | None:
     """``plane`` if the table can turn its normal upright, tilted onto the limit if it is just past it, else None."""
-    tilt = float(np.degrees(np.arccos(np.clip(plane.normal[2], -1.0, 1.0))))
+    tilt = float(np.degrees(plane.tilt_rad))
     if tilt <= tilt_limit_deg:
         return plane
     if tilt > tilt_limit_deg + REACH_SLACK_DEG:
         return None
-    side = plane.normal[:2] / max(float(np.hypot(*plane.normal[:2])), 1e-12)
-    limit = np.radians(tilt_limit_deg)
-    normal = np.array([side[0] * np.sin(limit), side[1] * np.sin(limit), np.cos(limit)])
-    return CutPlane(plane.point, normal, plane.kind, plane.fitted_points, plane.rms_mm)
+    return plane.tilted_to(float(np.radians(tilt_limit_deg)))
 
 
 def _component_start(component: Component) -> FloatArray:
@@ -168,7 +164,7 @@ def _cut_at_joints(
             continue
         reached = _reachable(plane, max_tilt_deg)
         if reached is not None:
-            planes.append(reached if body is None else _clear_of_table(reached, body, settings.collision_clearance_mm))
+            planes.append(reached if body is None else clear_of_table(reached, body, settings.collision_clearance_mm))
         else:
             warnings.append(_unreachable(plane, max_tilt_deg))
     tree = split_components(mesh, planes)
@@ -205,47 +201,13 @@ def _may_turn(component: Component, cuts: list[CutPlane], settings: FiveAxisSett
     return component_overhang_mm2(component, cuts, limit) > MIN_TURN_OVERHANG_MM2
 
 
-def _clear_of_table(plane: CutPlane, body: NozzleBody, clearance_mm: float) -> CutPlane:
-    """``plane`` tilted back, about its point, until the carriage clears the table at the plane's height.
-
-    With the tool tilted by t from the table's normal, the tip at height z over the table puts the
-    lowest point of the carriage's bottom rim at z + L cos t - R sin t (L: cone length, R: carriage
-    radius): a joint near the table (a π's bar ends, 10 mm up) cannot turn as far as one high up.
-    """
-    tilt = float(np.arccos(np.clip(plane.normal[2], -1.0, 1.0)))
-    allowed = _allowed_tilt(float(plane.point[2]) - FOLD_DEPTH_MM, body, clearance_mm)
-    if tilt <= allowed or allowed <= 0.0:
-        return plane
-    side = plane.normal[:2] / max(float(np.hypot(*plane.normal[:2])), 1e-12)
-    normal = np.array([side[0] * np.sin(allowed), side[1] * np.sin(allowed), np.cos(allowed)])
-    return CutPlane(plane.point, normal, plane.kind, plane.fitted_points, plane.rms_mm)
-
-
 def _flaws(
     tree: ComponentTree, bridge_max_mm: float, body: NozzleBody | None, clearance_mm: float
 ) -> tuple[bool, float]:
     """(whether the components cannot print: surface in the air or a carriage in the table, that surface's mm^2)."""
     unprintable = _unprintable_by_component(tree, bridge_max_mm)
-    blocked = body is not None and any(_below_table(c, body, clearance_mm) for c in tree.components)
+    blocked = body is not None and any(below_table(c, body, clearance_mm) for c in tree.components)
     return blocked or max(unprintable, default=0.0) > _tolerated_mm2(tree), float(sum(unprintable))
-
-
-def _below_table(component: Component, body: NozzleBody, clearance_mm: float) -> bool:
-    """Whether the carriage would dip into the table while the component's lowest point prints (``_allowed_tilt``)."""
-    tilt = float(np.arccos(np.clip(component.build_direction[2], -1.0, 1.0)))
-    return tilt > _allowed_tilt(float(component.mesh.vertices[:, 2].min()), body, clearance_mm) + 1e-6
-
-
-def _allowed_tilt(height_mm: float, body: NozzleBody, clearance_mm: float) -> float:
-    """The largest tilt (radians) at which the carriage clears the table with the tip ``height_mm`` above it.
-
-    z + L cos t - R sin t >= clearance, written as rho cos(t + phi) with rho = |(L, R)|, phi = atan2(R, L).
-    """
-    length, radius = body.cone_length_mm, body.carriage_radius_mm
-    low = (clearance_mm - height_mm) / float(np.hypot(length, radius))
-    if low <= -1.0:
-        return float(np.pi)
-    return float(np.arccos(min(low, 1.0))) - float(np.arctan2(radius, length))
 
 
 def _unprintable_by_component(tree: ComponentTree, bridge_max_mm: float) -> list[float]:
