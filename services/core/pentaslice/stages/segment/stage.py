@@ -117,12 +117,14 @@ def segment_branches(
     points, normals = cloud.points, cloud.normals  # a loaded cloud was cleaned and oriented then
     assert normals is not None
     joints = concave_joints(points, normals, settings)
-    cut = _cut_at_joints(mesh, joints.planes, joints.seed_resolution_mm, settings, max_tilt_deg, body)
+    cut = _cut_at_joints(mesh, joints.planes, joints.seed_resolution_mm, settings, max_tilt_deg, body, bridge_max_mm)
     first = _flaws(cut.tree, bridge_max_mm, body, settings.collision_clearance_mm)
     if joints.fold_planes and first[0]:
         # The joints read as one plane per fold (a π's bar ends, each freed by its own fold) may print
         # where planes through several folds at once do not: keep the reading with fewer flaws.
-        other = _cut_at_joints(mesh, joints.fold_planes, joints.seed_resolution_mm, settings, max_tilt_deg, body)
+        other = _cut_at_joints(
+            mesh, joints.fold_planes, joints.seed_resolution_mm, settings, max_tilt_deg, body, bridge_max_mm
+        )
         if _flaws(other.tree, bridge_max_mm, body, settings.collision_clearance_mm) < first:
             cut = other
     tree, planes, warnings = cut.tree, cut.planes, [*notes, *cut.warnings]
@@ -149,6 +151,7 @@ def _cut_at_joints(
     settings: FiveAxisSettings,
     max_tilt_deg: float,
     body: NozzleBody | None,
+    bridge_max_mm: float,
 ) -> _Cut:
     """The components of ``mesh`` cut at ``joint_planes`` and then at its skeletons' turns."""
     warnings: list[str] = []
@@ -178,7 +181,7 @@ def _cut_at_joints(
     # turning the build direction at every plane it places, so the components those planes make need
     # no second look (their short skeletons would only add noise).
     cuts = [c.plane for c in tree.components if c.plane is not None]
-    turning = [c for c in tree.components if _may_turn(c, cuts, settings)]
+    turning = [c for c in tree.components if _may_turn(c, cuts, settings, bridge_max_mm)]
     found = [p for c in turning for p in _skeleton_planes(c, settings, 0)]
     new = [p for p in found if not any(_same_plane(p, q) for q in planes)]
     turned = [_reachable(p, max_tilt_deg) for p in new]
@@ -191,14 +194,18 @@ def _cut_at_joints(
     return _Cut(tree, planes, warnings)
 
 
-def _may_turn(component: Component, cuts: list[CutPlane], settings: FiveAxisSettings) -> bool:
+def _may_turn(component: Component, cuts: list[CutPlane], settings: FiveAxisSettings, bridge_max_mm: float) -> bool:
     """Whether ``component`` has surface a skeleton cut could free: facing down beyond the turn limit.
 
     A branch that turns past the limit from its build direction faces down past it on its underside;
-    one that does nothing of the kind needs no skeleton (1-2 s of L1-medial contraction each).
+    one that does nothing of the kind needs no skeleton (1-2 s of L1-medial contraction each), nor
+    does one whose only such surface is a span it bridges (the ceiling between a π's legs).
     """
     limit = settings.skeleton_turn_deg - TURN_SLACK_DEG
-    return component_overhang_mm2(component, cuts, limit) > MIN_TURN_OVERHANG_MM2
+    area = component_overhang_mm2(component, cuts, limit)
+    if area <= MIN_TURN_OVERHANG_MM2:
+        return False
+    return area - bridged_mm2(component, cuts, limit, bridge_max_mm) > MIN_TURN_OVERHANG_MM2
 
 
 def _flaws(
