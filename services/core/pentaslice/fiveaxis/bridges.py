@@ -11,8 +11,6 @@ farther than half the bridge length from where it is held.
 
 from __future__ import annotations
 
-import functools
-
 import manifold3d as mf
 import numpy as np
 import shapely
@@ -21,12 +19,13 @@ from pentaslice.fiveaxis.components import Component, to_manifold
 from pentaslice.fiveaxis.frames import frame_rotation
 from pentaslice.fiveaxis.overhang import overhanging_faces
 from pentaslice.fiveaxis.types import CutPlane
+from pentaslice.geometry.polygons import from_cross_section
 
 CEILING_SPREAD_MM = 1.0
 """A ceiling is bridged only if it is this flat: bridge lines lie in one layer. Its facets may tilt
 (a scan's ripples), so this, not each facet's angle as in the support stage, says what is flat."""
 LEVEL_GAP_MM = 0.3
-"""Flat faces whose heights leave no gap wider than this belong to one ceiling (more than a scan's ripples)."""
+"""Overhanging faces whose heights leave no gap wider than this belong to one ceiling (wider than a scan's ripples)."""
 BELOW_MM = 0.1
 """The section this far under a ceiling is what holds it."""
 RIM_MM = 0.5
@@ -63,11 +62,9 @@ def bridged_mm2(component: Component, cuts: list[CutPlane], overhang_deg: float,
 
 
 def _section(solid: mf.Manifold, z: float) -> shapely.Geometry:
-    """The solid's section at height ``z`` of its frame, as shapely geometry (even-odd rings)."""
-    rings = [np.asarray(r) for r in solid.slice(z).to_polygons() if len(r) >= 3]
-    if not rings:
-        return shapely.Polygon()
-    return functools.reduce(shapely.symmetric_difference, [shapely.Polygon(r).buffer(0) for r in rings])
+    """The solid's section at height ``z`` of its frame, as shapely geometry."""
+    islands = from_cross_section(solid.slice(z)).islands
+    return shapely.MultiPolygon([shapely.Polygon(i.outer.points, [h.points for h in i.holes]) for i in islands])
 
 
 def _held(span: shapely.Geometry, below: shapely.Geometry, bridge_max_mm: float) -> bool:
