@@ -259,8 +259,8 @@ def _choose(explained: BoolArray, near: BoolArray, penalties: FloatArray, least:
 def _fit(points: FloatArray, bisectors: FloatArray, band: float, leaves: Voxels) -> tuple[FloatArray, FloatArray]:
     """Plane (centre, unit normal) through ``points`` (k, 3); a straight group takes its fold's bisector."""
     centre = points.mean(axis=0)
-    _, spread, axes = np.linalg.svd(points - centre, full_matrices=False)
-    if spread[1] / np.sqrt(len(points)) > band:  # not one straight fold (``_straight``)
+    _, _, axes = np.linalg.svd(points - centre, full_matrices=False)
+    if not _straight(points, band):
         return centre, axes[2]
     line = axes[0]
     principal = _face_bisector(points, centre, line, band, leaves)
@@ -312,8 +312,9 @@ def concave_joints(points: FloatArray, normals: FloatArray, settings: FiveAxisSe
     groups = np.full(len(edge_points), -1, dtype=np.int64)
     alternative: list[CutPlane] = []
     if len(edge_points) >= MIN_PLANE_POINTS:
-        planes, clamped, fitted, groups = _planes(folds, cells, base_point(points), settings)
-        alternative = _fold_planes(folds, groups, cells, base_point(points), settings)
+        base = base_point(points)
+        planes, clamped, fitted, groups = _planes(folds, cells, base, settings)
+        alternative = _fold_planes(folds, groups, planes, fitted, cells, base, settings)
     for array in (edge_points, groups, fitted):
         array.flags.writeable = False
     return ConcaveJoints(
@@ -384,9 +385,18 @@ def _planes(
 
 
 def _fold_planes(
-    folds: Folds, groups: IntArray, cells: Supervoxels, base: FloatArray, settings: FiveAxisSettings
+    folds: Folds,
+    groups: IntArray,
+    planes: list[CutPlane],
+    fitted: FloatArray,
+    cells: Supervoxels,
+    base: FloatArray,
+    settings: FiveAxisSettings,
 ) -> list[CutPlane]:
     """One plane per separate fold of every group that holds several, or [] when none does.
+
+    ``planes``, ``fitted``: the groups' own planes and their normals before the tilt limit (``_planes``);
+    a group that does not split keeps its plane.
 
     Folds far apart that lie in one plane make one group: the two sides of a Y's arm, which one
     cut frees, but also the four folds under a π's top bar, where a cut through all of them leaves
@@ -405,6 +415,11 @@ def _fold_planes(
         if len(pieces) > 1 and not all(_straight(folds.points[members[p]], band) for p in pieces):
             pieces = [np.arange(len(members))]  # a ring broken by noise, not separate straight folds
         split |= len(pieces) > 1
+        if len(pieces) == 1:
+            centres.append(planes[group].point)
+            normals.append(fitted[group])
+            owned.append(members)
+            continue
         for piece in pieces:
             at = members[piece]
             centre, normal = _fit(folds.points[at], folds.bisectors[at], band, cells.voxels)

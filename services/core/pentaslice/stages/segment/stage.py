@@ -117,21 +117,23 @@ def segment_branches(
     points, normals = cloud.points, cloud.normals  # a loaded cloud was cleaned and oriented then
     assert normals is not None
     joints = concave_joints(points, normals, settings)
+    clearance = settings.collision_clearance_mm
     cut = _cut_at_joints(mesh, joints.planes, joints.seed_resolution_mm, settings, max_tilt_deg, body, bridge_max_mm)
-    first = _flaws(cut.tree, bridge_max_mm, body, settings.collision_clearance_mm)
-    if joints.fold_planes and first[0]:
+    verdict = _Verdict.of(cut.tree, bridge_max_mm, body, clearance)
+    if joints.fold_planes and verdict.fails:
         # The joints read as one plane per fold (a π's bar ends, each freed by its own fold) may print
         # where planes through several folds at once do not: keep the reading with fewer flaws.
         other = _cut_at_joints(
             mesh, joints.fold_planes, joints.seed_resolution_mm, settings, max_tilt_deg, body, bridge_max_mm
         )
-        if _flaws(other.tree, bridge_max_mm, body, settings.collision_clearance_mm) < first:
-            cut = other
+        other_verdict = _Verdict.of(other.tree, bridge_max_mm, body, clearance)
+        if other_verdict.rank < verdict.rank:
+            cut, verdict = other, other_verdict
     tree, planes, warnings = cut.tree, cut.planes, [*notes, *cut.warnings]
     if len(tree.components) == 0:
         raise MeshError(f"{name}: segmentation left no component to print")
     overhang = tuple(residual_overhang_mm2(tree, settings.overhang_angle_deg))
-    _refuse_overhangs(tree, name, warnings, bridge_max_mm)
+    _refuse_overhangs(verdict, name, warnings)
     return Segmentation(
         tree, tuple(planes), len(points), joints.supervoxels, len(joints.edge_points), overhang, tuple(warnings)
     )
@@ -208,13 +210,33 @@ def _may_turn(component: Component, cuts: list[CutPlane], settings: FiveAxisSett
     return area - bridged_mm2(component, cuts, limit, bridge_max_mm) > MIN_TURN_OVERHANG_MM2
 
 
-def _flaws(
-    tree: ComponentTree, bridge_max_mm: float, body: NozzleBody | None, clearance_mm: float
-) -> tuple[bool, float]:
-    """(whether the components cannot print: surface in the air or a carriage in the table, that surface's mm^2)."""
-    unprintable = _unprintable_by_component(tree, bridge_max_mm)
-    blocked = body is not None and any(below_table(c, body, clearance_mm) for c in tree.components)
-    return blocked or max(unprintable, default=0.0) > _tolerated_mm2(tree), float(sum(unprintable))
+@dataclass(frozen=True)
+class _Verdict:
+    """What keeps a reading's components from printing: per component, the surface beyond
+    PRINTABLE_OVERHANG_DEG that no bridge holds (mm^2); how much of it is tolerated; whether some
+    component would put the carriage into the table (``below_table``)."""
+
+    unprintable: list[float]
+    tolerated_mm2: float
+    blocked: bool
+
+    @staticmethod
+    def of(tree: ComponentTree, bridge_max_mm: float, body: NozzleBody | None, clearance_mm: float) -> _Verdict:
+        blocked = body is not None and any(below_table(c, body, clearance_mm) for c in tree.components)
+        return _Verdict(_unprintable_by_component(tree, bridge_max_mm), _tolerated_mm2(tree), blocked)
+
+    @property
+    def in_the_air(self) -> bool:
+        return max(self.unprintable, default=0.0) > self.tolerated_mm2
+
+    @property
+    def fails(self) -> bool:
+        return self.blocked or self.in_the_air
+
+    @property
+    def rank(self) -> tuple[bool, float]:
+        """Smaller is better: a reading that prints first, then less surface in the air."""
+        return self.fails, float(sum(self.unprintable))
 
 
 def _unprintable_by_component(tree: ComponentTree, bridge_max_mm: float) -> list[float]:
@@ -232,17 +254,18 @@ def _tolerated_mm2(tree: ComponentTree) -> float:
     return max(MIN_UNPRINTABLE_MM2, UNPRINTABLE_SHARE * area)
 
 
-def _refuse_overhangs(tree: ComponentTree, name: str, notes: list[str], bridge_max_mm: float) -> None:
+def _refuse_overhangs(verdict: _Verdict, name: str, notes: list[str]) -> None:
     """MeshError when the components leave surface that would print in the air.
 
     Beyond PRINTABLE_OVERHANG_DEG from its own component's direction a surface cannot be printed
     without support, unless it is a flat span its component bridges; printing it anyway would be a
-    wrong print, so the job fails and says why.
+    wrong print, so the job fails and says why. (A carriage in the table is the collision check's to
+    report, with the layer.)
     """
-    unprintable = _unprintable_by_component(tree, bridge_max_mm)
-    worst = int(np.argmax(unprintable))
-    if unprintable[worst] <= _tolerated_mm2(tree):
+    if not verdict.in_the_air:
         return
+    unprintable = verdict.unprintable
+    worst = int(np.argmax(unprintable))
     reasons = [n for n in notes if "beyond its" in n][:1]
     why = (
         f" ({reasons[0]})"
@@ -266,7 +289,7 @@ def _same_plane(a: CutPlane, b: CutPlane) -> bool:
 
 
 def _unreachable(plane: CutPlane, limit_deg: float) -> str:
-    tilt = float(np.degrees(np.arccos(np.clip(plane.normal[2], -1.0, 1.0))))
+    tilt = float(np.degrees(plane.tilt_rad))
     where = ", ".join(f"{c:.1f}" for c in plane.point)
     return (
         f"the {plane.kind} cut at ({where}) mm would need the table tilted {tilt:.0f} degrees, beyond its"
