@@ -37,6 +37,11 @@ _SAME_Z_MM = 1e-3
 """Printed layers closer than this in Z count as one height (never below each other)."""
 _COLLINEAR_SIN = math.sin(math.radians(3.0))
 """Consecutive segments bending less than this continue one straight run (a bridge line split in pieces)."""
+_EDGE_STEPS = 8
+"""Halvings that find where a bridge run leaves the footprint below, between a sample on it and the next
+off it: 0.5 mm samples are placed to 2 microns, so the span is measured, not rounded up to two samples."""
+_EDGE_TOLERANCE_MM = 0.01
+"""A span this much over the bridge length is still that length (float noise on the footprint's edge)."""
 
 
 def is_support_role(name: str) -> bool:
@@ -350,8 +355,9 @@ def check_printability(
     role): a stricter figure there tells a gentle overhang the part itself holds from one hanging off it.
 
     Bridges: along one straight run (a segment, or consecutive collinear segments), a stretch in the air
-    between two samples lying on the footprint below is allowed when those two are at most
-    ``bridge_max_mm`` apart - the bridge's real span, anchor to anchor.
+    between two samples lying on the footprint below is allowed when the run's path over air between
+    them (from where it leaves the footprint to where it meets it again) is at most ``bridge_max_mm``
+    long - the bridge's real span, anchor to anchor.
     """
     moves = _moves_of(source)
     layers = printed_layers(moves)
@@ -480,10 +486,29 @@ def _bridged(
     inside = off & (before >= 0) & (after < len(idx))
     b, a = before[inside], after[inside]
     anchored = (r[b] == r[starts[inside]]) & (r[a] == r[starts[inside]]) & on[b] & on[a]
-    span = np.hypot(*(xy[a] - xy[b]).T)
-    ok[np.flatnonzero(inside)] = anchored & (span <= bridge_max_mm + 1e-9)
+    trees = [layers[j].tree for j in below]
+    leaves = _footprint_edge(xy[b], xy[starts[inside]], trees, on_mm)
+    meets = _footprint_edge(xy[a], xy[ends[inside]], trees, on_mm)
+    span = np.hypot(*(meets - leaves).T)
+    ok[np.flatnonzero(inside)] = anchored & (span <= bridge_max_mm + _EDGE_TOLERANCE_MM)
     forgiven[idx] = ok[stretch]
     return forgiven
+
+
+def _footprint_edge(
+    on_xy: FloatArray, off_xy: FloatArray, trees: Sequence[shapely.STRtree], on_mm: float
+) -> FloatArray:
+    """(k, 2) where the segment from each point on the footprint (within ``on_mm`` of a centre line of
+    ``trees``) to its neighbour off it crosses the footprint's edge, by bisection."""
+    lo, hi = on_xy.copy(), off_xy.copy()
+    for _ in range(_EDGE_STEPS):
+        mid = (lo + hi) / 2.0
+        on = np.zeros(len(mid), dtype=bool)
+        for tree in trees:
+            on[~on] = _within(tree, mid[~on], on_mm)
+        lo[on], hi[~on] = mid[on], mid[~on]
+    edge: FloatArray = (lo + hi) / 2.0
+    return edge
 
 
 def _by_role(role: IntArray, weight: FloatArray, names: Sequence[str]) -> dict[str, float]:

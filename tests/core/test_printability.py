@@ -103,6 +103,19 @@ def test_a_6mm_bridge_passes_with_bridge_max_10_and_fails_with_3(pieces: Sequenc
     assert refused.roles == {"BRIDGE": pytest.approx(refused.unsupported_mm)}
 
 
+@pytest.mark.parametrize(("gap", "bridged"), [(10.0, True), (10.2, False)])
+def test_a_bridge_is_measured_edge_to_edge_not_sample_to_sample(gap: float, bridged: bool) -> None:
+    """Towers whose footprints (lines 0.4 mm wide) are ``gap`` apart: a 10 mm span is a 10 mm bridge, though
+    the last samples on the towers' footprints lie up to a sample step (0.5 mm) farther apart."""
+    right = 4.0 + gap + 0.4  # the outline's centre line: half a width inside the footprint's edge
+    towers = [(z(k), block(0, 0, 4, 10) + block(right, 0, right + 4, 10)) for k in range(5)]
+    deck: list[Path2] = [("BRIDGE", [(0.0, 0.4 * k), (right + 4, 0.4 * k)]) for k in range(25)]
+    result = check_printability(gcode([*towers, (z(5), deck)]), bridge_max_mm=10.0)
+    assert result.ok is bridged, result.summary()
+    # in the air: farther than the 1.5 mm a layer may reach out plus half a width from either tower
+    assert (result.bridged_mm > 0.9 * 25 * (gap - 2 * 1.7)) is bridged
+
+
 def test_a_bend_is_no_bridge() -> None:
     """Lines across the gap that turn halfway are not one straight run: not a bridge, whatever its length."""
     towers = [(z(k), block(0, 0, 4, 10) + block(10, 0, 14, 10)) for k in range(5)]

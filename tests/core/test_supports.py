@@ -67,6 +67,14 @@ def test_short_bridges_are_left_to_bridging_and_long_ones_supported() -> None:
     assert held.bridged_mm2 == 0.0
 
 
+@pytest.mark.parametrize(("span", "bridged"), [(10.0, True), (11.0, False)])
+def test_a_span_of_the_bridge_length_is_bridged_and_a_longer_one_supported(span: float, bridged: bool) -> None:
+    """"Up to" the bridge length, as the five-axis stage and the printability check read it."""
+    plan = plan_supports(bridge(span), support(bridge_max_mm=10), 0.2)
+    assert plan.empty is bridged
+    assert plan.volume_mm3 == pytest.approx(0.0 if bridged else span * 10 * 20, rel=0.05)
+
+
 def test_a_ledge_held_on_one_side_is_supported_even_when_short() -> None:
     ledge = solid(cube((10, 10, 20)) + cube((16, 10, 5), (0, 0, 20)))  # 6 mm cantilever
     plan = plan_supports(ledge, support(bridge_max_mm=10), 0.2)

@@ -23,7 +23,8 @@ def bridged_entries(
 
     Flat overhang cells at one layer height are grouped into spans (8-connected). A span is
     bridged when the part holds its rim in at least two separate places, or all round, just below
-    its height, and no point of it is farther than ``bridge_max_mm / 2`` from where it is held.
+    its height, and no point of it is farther than ``bridge_max_mm / 2`` from where it is held (so spans
+    up to ``bridge_max_mm`` long, anchor to anchor, are bridged).
     """
     bridged = np.zeros(len(entries.top), dtype=bool)
     if settings.bridge_max_mm <= 0 or len(entries.top) == 0:
@@ -72,8 +73,10 @@ def _bridgeable(labels: np.ndarray, count: int, rim: np.ndarray, anchors: np.nda
     anchor_labels, _ = label_8(anchors)
     pairs = np.unique(np.column_stack([owner[anchors], anchor_labels[anchors]]), axis=0)
     separate = np.bincount(pairs[:, 0], minlength=count + 1)[1:]
-    # A cell short of half the length: a span right at the limit is supported, not gambled on.
-    near = within_distance(anchors, max_cells / 2.0 - 1.0)
+    # Distances run centre to centre, and an anchor cell's centre lies half a cell outside the span's
+    # edge: half a cell more is half the span measured from its edges, so a span of exactly the bridge
+    # length is bridged (as the five-axis stage's fiveaxis/bridges does, and as the printability check allows).
+    near = within_distance(anchors, max_cells / 2.0 + 0.5)
     too_far = np.bincount(labels[~near], minlength=count + 1)[1:]
     held_twice = (separate >= 2) | (held_cells >= _ENCLOSED_SHARE * np.maximum(rim_cells, 1))
     ok[1:] = held_twice & (too_far == 0)
