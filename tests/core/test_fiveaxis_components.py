@@ -67,6 +67,13 @@ def test_the_arm_of_a_gamma_is_cut_off_at_its_joint_and_printed_sideways() -> No
 def test_a_plane_that_would_cut_off_what_stands_on_the_bed_is_not_used() -> None:
     tree = split_components(gamma(), [CutPlane((0, 0, 10), (0, 0, -1), "concave")])
     assert len(tree.components) == 1 and "cuts off no branch" in tree.warnings[0]
+    assert "(the piece beyond it stands on the bed)" in tree.warnings[0]
+
+
+def test_a_plane_that_would_cut_off_a_sliver_says_so() -> None:
+    tree = split_components(gamma(), [CutPlane((39.5, 0, 34), (1, 0, 0), "concave")])
+    assert len(tree.components) == 1
+    assert "(the piece beyond it is 0.7 % of the part)" in tree.warnings[0], tree.warnings
 
 
 def test_a_plane_only_cuts_its_own_branch() -> None:

@@ -151,15 +151,17 @@ def _below_later_siblings(child: mf.Manifold, siblings: list[CutPlane]) -> tuple
 
 def _cut(
     piece: _Piece, plane: CutPlane, bed_z: float, siblings: list[CutPlane], split: _Split
-) -> tuple[mf.Manifold, mf.Manifold] | None:
+) -> tuple[mf.Manifold, mf.Manifold] | str:
     """(child, rest) of cutting ``piece`` at ``plane`` (``split``: that cut, as ``_owner`` made it), or
-    None when the plane does not cut off a branch there."""
+    why the plane does not cut off a branch there (for the warning)."""
     negative, parts, reach = split.negative, split.parts, split.reach
     if not parts or negative.is_empty():
-        return None
+        return "the part lies all on one side of it"
     best = int(np.argmin(reach))
-    if reach[best] > FACE_REACH_MM or _touches_bed(parts[best], bed_z):
-        return None
+    if reach[best] > FACE_REACH_MM:
+        return "its point is off the part's section there"
+    if _touches_bed(parts[best], bed_z):
+        return "the piece beyond it stands on the bed"
     # a later plane is a sibling only if its point is not on this branch (a spiral's later turns
     # can lie on the far side of this plane and still belong to it)
     siblings = [q for q in siblings if not _holds(parts[best], q.point)]
@@ -227,7 +229,7 @@ def split_components(mesh: Mesh, planes: Sequence[CutPlane], bed_z: float = 0.0)
 
     A plane whose positive side holds no branch of its own at its point (it would cut off a piece
     that also stands on the bed, or less than ``MIN_CHILD_RATIO`` of the part) is skipped with a
-    warning. Raises MeshError for a mesh that is not a closed manifold.
+    warning that says which. Raises MeshError for a mesh that is not a closed manifold.
     """
     whole = to_manifold(mesh)
     total = whole.volume()
@@ -236,10 +238,18 @@ def split_components(mesh: Mesh, planes: Sequence[CutPlane], bed_z: float = 0.0)
     for n, plane in enumerate(planes):
         found = _owner(pieces, plane)
         later = _siblings(plane, planes[n + 1 :])
-        cut = None if found is None else _cut(pieces[found[0]], plane, bed_z, later, found[1])
-        if found is None or cut is None or cut[0].volume() < MIN_CHILD_RATIO * total:
+        cut = (
+            "it does not pass through the part"
+            if found is None
+            else _cut(pieces[found[0]], plane, bed_z, later, found[1])
+        )
+        if not isinstance(cut, str) and cut[0].volume() < MIN_CHILD_RATIO * total:
+            cut = f"the piece beyond it is {100.0 * cut[0].volume() / total:.1f} % of the part"
+        if found is None or isinstance(cut, str):
             where = ", ".join(f"{c:.1f}" for c in plane.point)
-            warnings.append(f"the {plane.kind} cut at ({where}) mm cuts off no branch of its own, so it was not used")
+            warnings.append(
+                f"the {plane.kind} cut at ({where}) mm cuts off no branch of its own ({cut}), so it was not used"
+            )
             continue
         child, rest = cut
         owner = found[0]
