@@ -108,6 +108,21 @@ def test_sliced_support_keeps_its_gaps_and_marks_the_interface() -> None:
         assert not _overlaps(layer)
 
 
+def test_horizontal_expansion_grows_the_support_where_the_part_leaves_room() -> None:
+    mesh = t_shape()
+    settings = support(xy_gap_mm=0.6, interface_layers=0, horizontal_expansion_mm=1.0)
+    stack = slice_layers(mesh, SliceSettings(), DEFAULT_TOLERANCE, None, plan_supports(mesh, settings, 0.2), settings)
+    mid = next(layer for layer in stack.layers if abs(layer.z_mm - 10.0) < 1e-6)
+    # each arm's 10 x 10 shadow grown 1 mm outwards and sideways, still 0.6 mm from the stem
+    assert mid.support.area == pytest.approx(2 * (10 + 1 - 0.6) * (10 + 2), rel=0.02)
+    corners = np.concatenate([island.outer.points for island in mid.support.islands])
+    cell = settings.resolution_mm  # the shadow is found on a grid of this pitch
+    assert corners.min(axis=0) == pytest.approx([-16.0, -6.0], abs=cell)
+    assert corners.max(axis=0) == pytest.approx([16.0, 6.0], abs=cell)
+    for layer in stack.layers:
+        assert not _overlaps(layer)
+
+
 def _overlaps(layer: object) -> bool:
     from pentaslice.geometry.polygons import intersection
 

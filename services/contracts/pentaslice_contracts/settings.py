@@ -238,6 +238,14 @@ class SupportSettings(_Group):
         description="Flat spans anchored on both sides up to this length are bridged and get no support.",
     )
     xy_gap_mm: float = Field(0.6, ge=0.0, le=10.0, description="Horizontal gap between support and the part.")
+    horizontal_expansion_mm: float = Field(
+        0.0,
+        ge=0.0,
+        le=5.0,
+        description="Lines, grid and columns styles: grow every support region by this much where the part"
+        " leaves room (still xy_gap_mm from it), so the part's free edges rest on support reaching past them"
+        " rather than on a line right under them (Cura's Support Horizontal Expansion).",
+    )
     z_gap_mm: float = Field(
         0.2, ge=0.0, le=2.0, description="Vertical gap between the top of the support and the part above it."
     )

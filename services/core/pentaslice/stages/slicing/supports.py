@@ -53,10 +53,11 @@ def support_areas(
     for k in range(n):
         body_changed, roof_changed = body_masks.advance(k), roof_masks.advance(k)
         if body_changed or roof_changed:
-            body = _cells_section(plan.columns, body_masks.mask()) if body_changed else cached[0]
+            grow = settings.horizontal_expansion_mm
+            body = _cells_section(plan.columns, body_masks.mask(), grow) if body_changed else cached[0]
             if body_changed and lattice is not None and not body.is_empty():
                 body = body ^ lattice
-            roof = _cells_section(plan.columns, roof_masks.mask()) if roof_changed else cached[1]
+            roof = _cells_section(plan.columns, roof_masks.mask(), grow) if roof_changed else cached[1]
             cached = (body, roof)
         body, roof = cached
         if tree_last is not None:
@@ -143,12 +144,13 @@ def _column_ranges(
     return _Sweep(flat, first, roof_first - 1, shape), _Sweep(flat, roof_first, last, shape)
 
 
-def _cells_section(columns: SupportColumns, mask: np.ndarray) -> mf.CrossSection:
-    """The union of the grid cells set in ``mask`` (rows along Y), as one region.
+def _cells_section(columns: SupportColumns, mask: np.ndarray, grow_mm: float = 0.0) -> mf.CrossSection:
+    """The union of the grid cells set in ``mask`` (rows along Y), as one region, grown by ``grow_mm``.
 
     Runs of set cells in a row become rectangles, runs repeated on the rows above are merged into
     taller ones, and Clipper unites them in a single pass. The staircase a slanted edge leaves is
-    then smoothed by up to most of a cell: the XY gap to the part is cut afterwards, exactly.
+    then smoothed by up to most of a cell: the XY gap to the part is cut afterwards, exactly, so
+    growing here never brings support nearer the part than that gap.
     """
     if not mask.any():
         return mf.CrossSection()
@@ -175,7 +177,8 @@ def _cells_section(columns: SupportColumns, mask: np.ndarray) -> mf.CrossSection
     y1 = columns.origin_xy[1] + last_row * cell + half
     rects = np.stack([np.column_stack([x0, y0]), np.column_stack([x1, y0]), np.column_stack([x1, y1]),
                       np.column_stack([x0, y1])], axis=1)  # fmt: skip
-    return mf.CrossSection(list(rects), mf.FillRule.NonZero).simplify(_STAIRCASE_SMOOTHING * cell)
+    region = mf.CrossSection(list(rects), mf.FillRule.NonZero).simplify(_STAIRCASE_SMOOTHING * cell)
+    return offset_section(region, grow_mm, "miter") if grow_mm > 0.0 else region
 
 
 def _lattice(columns: SupportColumns, settings: SupportSettings) -> mf.CrossSection:
