@@ -26,7 +26,7 @@ from pentaslice_api.validation import (
 )
 from pentaslice_api.views import JobList, JobView, job_view
 from pentaslice_contracts import InputError
-from pentaslice_contracts.jobs import STAGES_BY_MODE, JobError, JobEvent, JobRecord, JobStatus, utcnow
+from pentaslice_contracts.jobs import STAGES_BY_MODE, JobError, JobEvent, JobMode, JobRecord, JobStatus, utcnow
 from pentaslice_store.artifacts import ArtifactTooLarge
 from pentaslice_store.tokens import TokenInfo
 
@@ -196,12 +196,20 @@ async def list_jobs(
     request: Request,
     caller: Caller,
     status: Annotated[JobStatus | None, Query(description="Only jobs in this status.")] = None,
+    mode: Annotated[
+        list[JobMode] | None,
+        Query(
+            description="Only jobs of these modes (repeat the parameter for several): mode=planar&mode=five-axis"
+            " lists the jobs that make G-code, without the orientation previews."
+        ),
+    ] = None,
     cursor: Annotated[str | None, Query(max_length=512, description="next_cursor of the previous page.")] = None,
     limit: Annotated[int, Query(ge=1, le=100)] = 20,
 ) -> Response:
     svc = services(request)
+    owner = None if caller.admin else caller.id
     try:
-        records, next_cursor = await svc.ajobs.list(None if caller.admin else caller.id, status, cursor, limit)
+        records, next_cursor = await svc.ajobs.list(owner, status, cursor, limit, modes=mode)
     except InputError as exc:
         problem = FieldProblem(field="query.cursor", message=exc.reason)
         raise ProblemError(422, exc.reason, kind="invalid-request", errors=[problem]) from None

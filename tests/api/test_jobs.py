@@ -61,6 +61,25 @@ def test_the_status_filter_and_bad_query_values(api: RunningApi) -> None:
     assert is_problem(api.client.get("/v1/jobs?cursor=@@@", headers=user), 422)["errors"][0]["field"] == "query.cursor"
 
 
+def test_the_mode_filter_leaves_out_orientation_previews(api: RunningApi) -> None:
+    user = api.user()
+    sliced = api.upload(box_stl(), user).json()["id"]
+    previews = [api.upload(box_stl(), user, mode="orient").json()["id"] for _ in range(3)]
+    five = api.upload(box_stl(), user, mode="five-axis", printer="five-axis-ac").json()["id"]
+    listed = api.client.get("/v1/jobs?mode=planar&mode=five-axis&limit=1", headers=user).json()
+    assert [job["id"] for job in listed["items"]] == [five] and listed["next_cursor"] is not None
+    rest = api.client.get(
+        "/v1/jobs", params={"mode": ["planar", "five-axis"], "cursor": listed["next_cursor"]}, headers=user
+    ).json()
+    assert rest == {"items": [api.client.get(f"/v1/jobs/{sliced}", headers=user).json()], "next_cursor": None}
+    only = api.client.get("/v1/jobs?mode=orient", headers=user).json()["items"]
+    assert [job["id"] for job in only] == previews[::-1]
+    assert len(api.client.get("/v1/jobs", headers=user).json()["items"]) == 5  # no filter: every job
+    bad_mode = is_problem(api.client.get("/v1/jobs?mode=sideways", headers=user), 422)
+    assert bad_mode["errors"][0]["field"] == "query.mode.0"  # the first value given
+    assert "five-axis" in bad_mode["errors"][0]["message"]
+
+
 def test_a_job_shows_status_stage_progress_error_and_artifact_links(api: RunningApi) -> None:
     job = api.upload(box_stl(), ADMIN).json()
     assert job["artifacts"] == {} and job["error"] is None and job["links"]["events"].endswith("/events")

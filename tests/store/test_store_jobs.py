@@ -3,6 +3,7 @@
 import asyncio
 import threading
 import time
+from collections.abc import Callable
 from datetime import UTC, datetime, timedelta
 
 import pytest
@@ -160,6 +161,46 @@ def test_list_pages_newest_first_with_status_filter_and_owner_isolation(store: J
     assert len(walk(None, None, 10)) == 37  # admins see everyone's
     first, cursor = store.list("alice", None, None, 32)
     assert len(first) == 32 and cursor is None
+
+
+def test_list_by_mode_pages_past_the_other_modes(store: JobStore, redis_url: str) -> None:
+    # two sliced jobs, one at each end, with 40 orientation previews between them and one mid-way
+    modes = ["planar"] + ["orient"] * 20 + ["five-axis"] + ["orient"] * 20 + ["planar"]
+    for i, mode in enumerate(modes):
+        store.create(job(f"m{i:02d}", minutes=i, mode=mode))
+    sliced = [f"m{i:02d}" for i in reversed(range(len(modes))) if modes[i] != "orient"]
+
+    def walk(list_page: Callable[[str | None], tuple[list[JobRecord], str | None]]) -> list[list[str]]:
+        pages, cursor = [], None
+        for _ in range(20):
+            page, cursor = list_page(cursor)
+            pages.append([r.id for r in page])
+            if cursor is None:
+                return pages
+        raise AssertionError("pagination did not end")
+
+    wanted = ("planar", "five-axis")
+    assert walk(lambda c: store.list("alice", None, c, 2, modes=wanted)) == [sliced[:2], sliced[2:]]
+    assert walk(lambda c: store.list("alice", None, c, 3, modes=wanted)) == [sliced]
+    previews = walk(lambda c: store.list("alice", None, c, 10, modes=["orient"]))
+    assert [len(p) for p in previews] == [10, 10, 10, 10]
+    assert [j for p in previews for j in p] == [
+        f"m{i:02d}" for i in reversed(range(len(modes))) if modes[i] == "orient"
+    ]
+    assert store.list("bob", None, None, 10, modes=wanted) == ([], None)
+
+    async def listed_async() -> list[str]:
+        client = connect_async(redis_url)
+        try:
+            page, cursor = await AsyncJobStore(client).list("alice", None, None, 2, modes=wanted)
+            assert cursor is not None
+            rest, last = await AsyncJobStore(client).list("alice", None, cursor, 2, modes=wanted)
+            assert last is None
+            return [r.id for r in page + rest]
+        finally:
+            await client.aclose()
+
+    assert asyncio.run(listed_async()) == sliced
 
 
 def test_list_rejects_a_forged_cursor(store: JobStore) -> None:

@@ -84,6 +84,18 @@ def test_preview_the_orientation_then_slice_it(stack: Stack, watched: Any, model
     assert placed["offset_mm"] == pytest.approx(report["parts"][0]["offset_mm"], abs=1e-6)
     assert sliced["report"]["orientation"][0]["mode"] == "rotate"
 
+    # The Jobs list holds the sliced job, not the two previews (nor does the printer queue's job list).
+    page.get_by_role("link", name="Jobs", exact=True).click()
+    expect(page.locator(f'#jobs-table tr[data-job="{sliced["id"]}"]')).to_be_visible()
+    previews = [j["id"] for j in orient_jobs(stack)]
+    assert len(previews) == 2
+    for preview in previews:
+        expect(page.locator(f'#jobs-table tr[data-job="{preview}"]')).to_have_count(0)
+    page.get_by_role("link", name="Farm", exact=True).click()
+    choices = page.locator("#send-job option")
+    expect(choices.first).to_be_attached()
+    assert job["id"] not in choices.evaluate_all("options => options.map((o) => o.value)")
+
     # The orient job's own page: the choice and its scores, no G-code to send to the printer queue.
     page.goto(f"{stack.url}/#/jobs/{job['id']}")
     expect(page.locator("#job-status")).to_have_text("succeeded")

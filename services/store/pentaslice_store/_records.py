@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import base64
 import binascii
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from datetime import datetime
 from typing import Any
 
@@ -180,6 +180,29 @@ def page_after(batch: Sequence[Any], after: tuple[int, str] | None) -> list[tupl
     if after is None:
         return members
     return [(m, s) for m, s in members if not (int(s) == after[0] and m >= after[1])]
+
+
+def listed(
+    members: Sequence[tuple[str, float]], raws: Sequence[Any], modes: Collection[str] | None
+) -> list[tuple[JobRecord, float]]:
+    """The (record, score) of ``members`` whose record still exists (None: deleted meanwhile) and, with
+    ``modes``, is of one of them."""
+    out = []
+    for (_, score), raw in zip(members, raws, strict=True):
+        if raw is None:
+            continue
+        record = parse_record(raw)
+        if modes is None or record.mode in modes:
+            out.append((record, score))
+    return out
+
+
+def next_cursor(found: Sequence[tuple[JobRecord, float]], limit: int) -> str | None:
+    """The cursor after a page of ``limit`` of ``found``, or None when ``found`` holds no more."""
+    if len(found) <= limit or limit == 0:
+        return None
+    record, score = found[limit - 1]
+    return encode_cursor(score, record.id)
 
 
 def status_counts(statuses: list[JobStatus], cards: list[Any]) -> dict[str, int]:

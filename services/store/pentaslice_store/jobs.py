@@ -8,7 +8,7 @@ See ``_records`` for the key layout.
 from __future__ import annotations
 
 import builtins
-from collections.abc import Iterable
+from collections.abc import Collection, Iterable
 from typing import Any
 
 import redis
@@ -101,31 +101,35 @@ class JobStore:
                 return True
 
     def list(
-        self, owner: str | None, status: JobStatus | None = None, cursor: str | None = None, limit: int = 50
+        self,
+        owner: str | None,
+        status: JobStatus | None = None,
+        cursor: str | None = None,
+        limit: int = 50,
+        modes: Collection[str] | None = None,
     ) -> tuple[builtins.list[JobRecord], str | None]:
         """A page of jobs, newest first, and the cursor of the next page (None on the last page).
 
-        ``owner=None`` lists every owner's jobs (admins). InputError for a malformed cursor.
+        ``owner=None`` lists every owner's jobs (admins); ``modes``: only jobs of these modes. InputError
+        for a malformed cursor.
         """
         after = R.decode_cursor(cursor) if cursor else None
         key = R.index_key(owner, status)
         top: float | str = "+inf" if after is None else after[0]
-        members: builtins.list[tuple[str, float]] = []
+        found: builtins.list[tuple[JobRecord, float]] = []
         offset = 0
         batch_size = limit + 1 + 16
-        while len(members) <= limit:
+        while len(found) <= limit:
             batch = self.redis.zrange(
                 key, top, "-inf", desc=True, byscore=True, offset=offset, num=batch_size, withscores=True
             )
             if not batch:
                 break
             offset += len(batch)
-            members.extend(R.page_after(batch, after))
-        chosen = members[:limit]
-        raws = self.redis.mget([R.record_key(m) for m, _ in chosen]) if chosen else []
-        records = [R.parse_record(raw) for raw in raws if raw is not None]  # None: deleted meanwhile
-        more = len(members) > limit
-        return records, (R.encode_cursor(chosen[-1][1], chosen[-1][0]) if more and chosen else None)
+            members = R.page_after(batch, after)
+            raws = self.redis.mget([R.record_key(m) for m, _ in members]) if members else []
+            found.extend(R.listed(members, raws, modes))
+        return [record for record, _ in found[:limit]], R.next_cursor(found, limit)
 
     # events ------------------------------------------------------------------------------------
 

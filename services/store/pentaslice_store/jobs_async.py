@@ -6,7 +6,7 @@ Same keys, scripts and semantics as ``jobs.JobStore`` (see its docstrings); only
 from __future__ import annotations
 
 import builtins
-from collections.abc import Iterable
+from collections.abc import Collection, Iterable
 from typing import Any
 
 import redis.asyncio
@@ -86,27 +86,30 @@ class AsyncJobStore:
                 return True
 
     async def list(
-        self, owner: str | None, status: JobStatus | None = None, cursor: str | None = None, limit: int = 50
+        self,
+        owner: str | None,
+        status: JobStatus | None = None,
+        cursor: str | None = None,
+        limit: int = 50,
+        modes: Collection[str] | None = None,
     ) -> tuple[builtins.list[JobRecord], str | None]:
         after = R.decode_cursor(cursor) if cursor else None
         key = R.index_key(owner, status)
         top: float | str = "+inf" if after is None else after[0]
-        members: builtins.list[tuple[str, float]] = []
+        found: builtins.list[tuple[JobRecord, float]] = []
         offset = 0
         batch_size = limit + 1 + 16
-        while len(members) <= limit:
+        while len(found) <= limit:
             batch = await self.redis.zrange(
                 key, top, "-inf", desc=True, byscore=True, offset=offset, num=batch_size, withscores=True
             )
             if not batch:
                 break
             offset += len(batch)
-            members.extend(R.page_after(batch, after))
-        chosen = members[:limit]
-        raws = await self.redis.mget([R.record_key(m) for m, _ in chosen]) if chosen else []
-        records = [R.parse_record(raw) for raw in raws if raw is not None]
-        more = len(members) > limit
-        return records, (R.encode_cursor(chosen[-1][1], chosen[-1][0]) if more and chosen else None)
+            members = R.page_after(batch, after)
+            raws = await self.redis.mget([R.record_key(m) for m, _ in members]) if members else []
+            found.extend(R.listed(members, raws, modes))
+        return [record for record, _ in found[:limit]], R.next_cursor(found, limit)
 
     async def append_event(self, job_id: str, event: JobEvent) -> str:
         stream_id = await self.redis.xadd(

@@ -239,7 +239,7 @@ export async function mountFarm(main, _params, { signal }) {
 }
 
 async function buildSendForm(section, { signal, printers, onSent }) {
-  const page = await getJson("/v1/jobs?status=succeeded&limit=100", { signal });
+  const page = await getJson("/v1/jobs?status=succeeded&mode=planar&mode=five-axis&limit=100", { signal });
   if (!page.items.length) {
     section.append(h("p", {}, "No sliced job to send yet. ", h("a", { href: "#/upload" }, "Upload a model"), " first."));
     return;

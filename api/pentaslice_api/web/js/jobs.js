@@ -11,6 +11,8 @@ export const JOB_PAGE_MARK = "pentaslice:job-page-open";
 const FINISHED = new Set(["succeeded", "failed", "canceled"]);
 const LIVE_STREAMS = 3; // the browser allows 6 connections per host; leave room for the page's calls
 const LIST_POLL_MS = 4000;
+// The jobs that make G-code: the upload page's orientation previews (mode orient) stay off the list.
+const LISTED = "/v1/jobs?mode=planar&mode=five-axis";
 const DOWNLOADS = [
   ["gcode", "G-code"],
   ["report.json", "Report (JSON)"],
@@ -114,7 +116,7 @@ export async function mountJobList(main, _params, { signal }) {
 
   async function refresh() {
     try {
-      const page = await getJson("/v1/jobs?limit=50", { signal });
+      const page = await getJson(`${LISTED}&limit=50`, { signal });
       show([...page.items].reverse(), false);
       if (cursor === null) {
         cursor = page.next_cursor;
@@ -126,13 +128,13 @@ export async function mountJobList(main, _params, { signal }) {
   }
 
   more.addEventListener("click", async () => {
-    const page = await getJson(`/v1/jobs?limit=50&cursor=${encodeURIComponent(cursor)}`, { signal });
+    const page = await getJson(`${LISTED}&limit=50&cursor=${encodeURIComponent(cursor)}`, { signal });
     show(page.items, true);
     cursor = page.next_cursor;
     more.hidden = !cursor;
   });
 
-  const first = await getJson("/v1/jobs?limit=50", { signal });
+  const first = await getJson(`${LISTED}&limit=50`, { signal });
   show(first.items, true);
   cursor = first.next_cursor;
   more.hidden = !cursor;
