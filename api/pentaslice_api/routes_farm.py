@@ -397,11 +397,13 @@ async def farm_events(
         )
     after = start or await svc.farm.store.last_event_id() or "0-0"
     return StreamingResponse(
-        _farm_stream(svc, after, request), media_type="text/event-stream", headers={"Cache-Control": "no-cache"}
+        _farm_stream(svc, after, request, caller), media_type="text/event-stream", headers={"Cache-Control": "no-cache"}
     )
 
 
-async def _farm_stream(svc: Services, after: str, request: Request) -> AsyncIterator[bytes]:
+async def _farm_stream(svc: Services, after: str, request: Request, caller: TokenInfo) -> AsyncIterator[bytes]:
+    """The farm's changes as SSE: every printer's, and the prints the caller may see (an admin: all; a user:
+    their own, as ``GET /v1/prints`` lists them)."""
     yield f"retry: {RETRY_MS}\n\n".encode()
     block_ms = max(1, int(svc.config.sse_heartbeat_s * 1000))
     while not await request.is_disconnected():
@@ -411,4 +413,6 @@ async def _farm_stream(svc: Services, after: str, request: Request) -> AsyncIter
             continue
         for event in events:
             after = event.id or after
+            if event.kind == "print" and not caller.admin and event.owner != caller.id:
+                continue
             yield f"id: {event.id}\nevent: {event.kind}\ndata: {event.model_dump_json()}\n\n".encode()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Any
 
 from apikit import ADMIN, RunningApi, StartApi
@@ -243,27 +244,42 @@ def test_farm_events_stream_printer_and_print_changes(api: RunningApi) -> None:
     import json as jsonlib
     import threading
 
-    user = api.user()
+    user, other = api.user(), api.user("bob")
     printer_id, key = make_printer(api, "live")
     seen: list[dict[str, Any]] = []
-    ready = threading.Event()
+    seen_by_other: list[dict[str, Any]] = []
+    ready = [threading.Event(), threading.Event()]
 
-    def listen() -> None:
-        with api.client.stream("GET", "/v1/farm/events", headers=user, timeout=20) as stream:
-            ready.set()
+    def listen(headers: dict[str, str], into: list[dict[str, Any]], done: Callable[[], bool], k: int) -> None:
+        with api.client.stream("GET", "/v1/farm/events", headers=headers, timeout=20) as stream:
+            ready[k].set()
             for line in stream.iter_lines():
                 if line.startswith("data: "):
-                    seen.append(jsonlib.loads(line[6:]))
-                    if any(e["kind"] == "print" and e["state"] == "assigned" for e in seen):
+                    into.append(jsonlib.loads(line[6:]))
+                    if done():
                         return
 
-    thread = threading.Thread(target=listen, daemon=True)
-    thread.start()
-    assert ready.wait(10)
+    def assigned() -> bool:
+        return any(e["kind"] == "print" and e["state"] == "assigned" for e in seen)
+
+    def printing() -> bool:
+        return any(e["kind"] == "printer" and e["state"] == "printing" for e in seen_by_other)
+
+    threads = [
+        threading.Thread(target=listen, args=(user, seen, assigned, 0), daemon=True),
+        threading.Thread(target=listen, args=(other, seen_by_other, printing, 1), daemon=True),
+    ]
+    for thread in threads:
+        thread.start()
+    assert all(r.wait(10) for r in ready)
     time.sleep(0.3)
     hello(api, printer_id, key)
     created = _create_print(api, user, seed_job(api, user))
-    thread.join(15)
+    for thread in threads:
+        thread.join(15)
     kinds = [(e["kind"], e["object_id"], e["state"]) for e in seen]
     assert ("print", created["id"], "queued") in kinds and ("print", created["id"], "assigned") in kinds
     assert ("printer", printer_id, "printing") in kinds
+    # another user sees the printer change but not the print, as GET /v1/prints would not list it to them
+    assert ("printer", printer_id, "printing") in [(e["kind"], e["object_id"], e["state"]) for e in seen_by_other]
+    assert [e for e in seen_by_other if e["kind"] == "print"] == []

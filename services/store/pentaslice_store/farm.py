@@ -80,6 +80,7 @@ class FarmEvent(BaseModel):
     kind: Literal["printer", "print"]
     object_id: str
     state: str
+    owner: str | None = Field(None, description="A print's owner (whose view it belongs in); None for printers.")
     at: str = Field(default_factory=lambda: utcnow().isoformat())
 
 
@@ -285,7 +286,10 @@ class FarmStore:
         is_printer = isinstance(new, PrinterRecord)
         key = printer_key(new.id) if is_printer else print_key(new.id)
         stream = reports_key(new.id) if not is_printer else f"{PREFIX}printer:{new.id}:unused"
-        event = FarmEvent(kind="printer" if is_printer else "print", object_id=new.id, state=new.state.value)
+        owner = None if isinstance(new, PrinterRecord) else new.owner
+        event = FarmEvent(
+            kind="printer" if is_printer else "print", object_id=new.id, state=new.state.value, owner=owner
+        )
         args: list[Any] = [
             "" if expected is None else expected,
             new.model_dump_json(),
