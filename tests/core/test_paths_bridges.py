@@ -228,3 +228,21 @@ def test_in_air_sees_the_ends_of_hatch_lines() -> None:
     h = hatch(boundary(rings(region)), 0.0, 0.5, 0.0, 0.05)
     inside = in_air(section(rect(-1, -1, 6, 5)), 0.0, 0.5, h.xy)
     assert np.array_equal(inside, h.xy[:, 0] < 5)
+
+
+def wall_starts(layer: LayerPlan, role: Role) -> list[np.ndarray]:
+    return [m.points[0, :2] for m in layer.moves if isinstance(m, Extrusion) and m.role == role]
+
+
+def test_a_wall_loop_over_a_span_starts_over_a_leg() -> None:
+    # the bar overhangs the left leg by 5 mm: its rear-left corner, where aligned seams go, is over air
+    legs = area(rect(-10, -5, -3, 5), rect(3, -5, 15, 5))
+    tp = plan(stack(legs, BAR))
+    first_over_air, above = tp.layers[5], tp.layers[6]
+    holder = shapely.box(3, -5, 15, 5).union(shapely.box(-10, -5, -3, 5))
+    for role in (Role.OUTER_WALL, Role.INNER_WALL):
+        (start,) = wall_starts(first_over_air, role)
+        assert holder.contains(shapely.Point(start)), (role, start)
+        # a layer wholly over material keeps the aligned seam: the rear-left corner
+        (corner,) = wall_starts(above, role)
+        assert corner[0] < -14 and corner[1] > 4

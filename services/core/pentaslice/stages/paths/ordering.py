@@ -26,6 +26,8 @@ class Piece:
     """(n, 2) float64 mm."""
     closed: bool
     width_mm: float
+    seam_ok: np.ndarray | None = None
+    """(n,) bool, loops only: the vertices a seam may go at (``seams.held_seams``); None: any."""
 
 
 def _sharp_concave(ring: FloatArray) -> np.ndarray:
@@ -43,17 +45,20 @@ def _sharp_concave(ring: FloatArray) -> np.ndarray:
     return out
 
 
-def seam_index(ring: FloatArray, mode: str, position: FloatArray | None) -> int:
+def seam_index(ring: FloatArray, mode: str, position: FloatArray | None, allowed: np.ndarray | None = None) -> int:
     """Vertex a loop starts at: ``aligned`` (the sharp concave corner, else the vertex, furthest
     toward a fixed direction, so seams line up from layer to layer), ``rear``
-    (largest y, then smallest x) or ``nearest`` (closest to the nozzle)."""
+    (largest y, then smallest x) or ``nearest`` (closest to the nozzle); among the ``allowed``
+    vertices ((n,) bool) when some are."""
+    ok = allowed if allowed is not None and allowed.any() else np.ones(len(ring), dtype=bool)
     if mode == "nearest" and position is not None:
-        return int(np.argmin(((ring - position) ** 2).sum(axis=1)))
+        d2 = ((ring - position) ** 2).sum(axis=1)
+        return int(np.argmin(np.where(ok, d2, np.inf)))
     if mode == "rear":
-        top = ring[:, 1] >= ring[:, 1].max() - 1e-3
+        top = ok & (ring[:, 1] >= ring[ok, 1].max() - 1e-3)
         return int(np.flatnonzero(top)[np.argmin(ring[top, 0])])
-    score = ring @ ALIGNED_DIRECTION
-    corners = np.flatnonzero(_sharp_concave(ring))
+    score = np.where(ok, ring @ ALIGNED_DIRECTION, -np.inf)
+    corners = np.flatnonzero(_sharp_concave(ring) & ok)
     if len(corners):
         return int(corners[np.argmax(score[corners])])
     return int(np.argmax(score))
@@ -79,7 +84,9 @@ def order_pieces(
             done, position = _single(piece, position, seam)
             out.extend(done)
         return out, position
-    fixed = {i: seam_index(p.points, seam, None) for i, p in enumerate(pieces) if p.closed and seam != "nearest"}
+    fixed = {
+        i: seam_index(p.points, seam, None, p.seam_ok) for i, p in enumerate(pieces) if p.closed and seam != "nearest"
+    }
     count = len(pieces)
     # entry points: rows 0..n-1 enter at the start (or seam), rows n..2n-1 enter at the end
     entries = np.array(
@@ -95,14 +102,18 @@ def order_pieces(
         for i in anywhere:
             if not used[i]:
                 # a loop with a free seam can be entered at any vertex: its nearest one counts
-                dist[i] = dist[i + count] = float(((pieces[i].points - position) ** 2).sum(axis=1).min())
+                held = pieces[i].seam_ok
+                ring = pieces[i].points if held is None else pieces[i].points[held]
+                dist[i] = dist[i + count] = float(((ring - position) ** 2).sum(axis=1).min())
         dist[used] = np.inf
         k = int(np.argmin(dist))
         i = k % count
         used[i] = used[i + count] = True
         piece = pieces[i]
         if piece.closed:
-            pts = _closed_at(piece.points, fixed[i] if i in fixed else seam_index(piece.points, seam, position))
+            pts = _closed_at(
+                piece.points, fixed[i] if i in fixed else seam_index(piece.points, seam, position, piece.seam_ok)
+            )
         else:
             pts = piece.points[::-1] if k >= count else piece.points
         out.append((piece, pts))
@@ -112,7 +123,7 @@ def order_pieces(
 
 def _single(piece: Piece, position: FloatArray | None, seam: str) -> tuple[list[tuple[Piece, FloatArray]], FloatArray]:
     if piece.closed:
-        pts = _closed_at(piece.points, seam_index(piece.points, seam, position))
+        pts = _closed_at(piece.points, seam_index(piece.points, seam, position, piece.seam_ok))
     elif position is not None and _dist2(piece.points[-1], position) < _dist2(piece.points[0], position):
         pts = piece.points[::-1]
     else:

@@ -17,6 +17,7 @@ from pentaslice.stages.paths.island import IslandPlan, plan_island
 from pentaslice.stages.paths.layer_pool import in_order
 from pentaslice.stages.paths.moves import LayerFrame, layer_moves, outline_edges
 from pentaslice.stages.paths.ordering import Piece, order_pieces
+from pentaslice.stages.paths.seams import held_seams
 from pentaslice.stages.paths.sections import area_section, inset, parts, rings
 from pentaslice.stages.paths.skins import SparseMask, sparse_masks
 from pentaslice.stages.paths.spacing import line_spacing_mm
@@ -75,6 +76,7 @@ class _Under:
         self.coarse = coarse
         self.support = support if support is not None and support.mode != "none" else None
         self._held: dict[int, mf.CrossSection] = {}
+        self._under: dict[int, mf.CrossSection | None] = {}
 
     def _support_at(self, j: int) -> mf.CrossSection:
         if j not in self._held:
@@ -89,6 +91,12 @@ class _Under:
         """The support holding layer ``n`` up (its top at most ``z_gap_mm`` under the layer), or None."""
         if self.support is None:
             return None
+        if n not in self._under:  # asked for by the bridges and by the seams of the same layer
+            self._under = {n: self._support_under(n)}
+        return self._under[n]
+
+    def _support_under(self, n: int) -> mf.CrossSection | None:
+        assert self.support is not None
         lowest = self.layers[n].bottom_mm - self.support.z_gap_mm - 1e-3  # 1 um: rounding of the heights
         found = []
         for j in range(n - 1, -1, -1):
@@ -245,6 +253,8 @@ def _layer_pieces(
     islands = [plan_island(part, mask, width, spacing, s) for part in parts(section)]
     if below is not None:
         islands = _with_bridges(islands, n, below, width, spacing, s)
+        if n > 0:
+            islands = held_seams(islands, below.coarse[n], below.coarse[n - 1], lambda: below.support_under(n), width)
     skin, infill = _fill_pieces(islands, layer.index, width, spacing, s)
     held = plan_support(layer, width, s, support, simplify_mm)
     return _LayerPieces(
