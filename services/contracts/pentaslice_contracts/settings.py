@@ -242,9 +242,10 @@ class SupportSettings(_Group):
         0.0,
         ge=0.0,
         le=5.0,
-        description="Lines, grid and columns styles: grow every support region by this much where the part"
-        " leaves room (still xy_gap_mm from it), so the part's free edges rest on support reaching past them"
-        " rather than on a line right under them (Cura's Support Horizontal Expansion).",
+        description="Grow the support regions under the overhangs by this much where the part leaves room"
+        " (still xy_gap_mm from it), so the part's free edges rest on support reaching past them rather than"
+        " on a line right under them: the whole support of the lines, grid and columns styles, the roofs of"
+        " the tree style (not its branches). Cura's Support Horizontal Expansion.",
     )
     z_gap_mm: float = Field(
         0.2, ge=0.0, le=2.0, description="Vertical gap between the top of the support and the part above it."
