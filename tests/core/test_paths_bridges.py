@@ -246,3 +246,63 @@ def test_a_wall_loop_over_a_span_starts_over_a_leg() -> None:
         # a layer wholly over material keeps the aligned seam: the rear-left corner
         (corner,) = wall_starts(above, role)
         assert corner[0] < -14 and corner[1] > 4
+
+
+def rippled_bar(notch_mm: float = 0.0, tab_mm: float = 0.0) -> Area:
+    """BAR with its front and rear edges rippled by +-0.1 mm over the gap (a scan's surface), with a
+    ``notch_mm`` deep notch in the front edge by the right leg and a 4 mm wide tab ``tab_mm`` out
+    from the front edge in the middle of the gap."""
+    xs = np.arange(-4.75, 4.76, 0.5)
+    wave = 0.1 * (-1.0) ** np.arange(len(xs))
+    front = [[x, -5.0 + w] for x, w in zip(xs.tolist(), wave.tolist(), strict=True)]
+    if notch_mm:
+        front[-2][1] += notch_mm
+    if tab_mm:
+        front = [p for p in front if abs(p[0]) > 2.0]
+        middle = len(front) // 2
+        front[middle:middle] = [[-2.0, -5.0], [-2.0, -5.0 - tab_mm], [2.0, -5.0 - tab_mm], [2.0, -5.0]]
+    rear = [[x, 5.0 - w] for x, w in zip(xs[::-1].tolist(), wave.tolist(), strict=True)]
+    ring = np.array([[-15.0, -5.0], *front, [15.0, -5.0], [15.0, 5.0], *rear, [-15.0, 5.0]])
+    return area(ring)
+
+
+def wall_vertices(layer: LayerPlan) -> np.ndarray:
+    """(n, 2) every vertex of the layer's wall extrusions."""
+    walls = (Role.OUTER_WALL, Role.INNER_WALL)
+    return np.concatenate([m.points[:, :2] for m in layer.moves if isinstance(m, Extrusion) and m.role in walls])
+
+
+def test_rippled_walls_cross_a_span_in_one_straight_line() -> None:
+    # the scanned bar's walls over the gap would follow its ripples and a 0.4 mm notch, each bend
+    # a new strand starting over air; across the span they run straight from leg to leg
+    tp = plan(stack(LEGS, rippled_bar(notch_mm=0.4)))
+    first_over_air, above = wall_vertices(tp.layers[5]), wall_vertices(tp.layers[6])
+    in_gap = (np.abs(first_over_air[:, 0]) < 4.9).sum()
+    assert in_gap == 0
+    # the layer above lies on the bar below it and keeps the bar's outline
+    assert (np.abs(above[:, 0]) < 4.9).sum() >= 4 * 19
+
+
+def test_a_tab_over_a_span_keeps_its_walls() -> None:
+    # a 2 mm tab out over the gap is the part's shape, not a ripple: its walls go round it
+    verts = wall_vertices(plan(stack(LEGS, rippled_bar(tab_mm=2.0))).layers[5])
+    near = np.linalg.norm(verts[:, None, :] - np.array([[-2.0, -7.0], [2.0, -7.0]]), axis=2).min(axis=0)
+    assert np.all(near < 0.5)
+
+
+def test_a_shelf_keeps_its_walls() -> None:
+    # a shelf 0.9 mm out from the middle of a block's front: its wall runs over air, within the
+    # tolerance of the line joining its ends, but that line runs along the block, across no span
+    below = area(rect(-15, -5, 15, 5))
+    shelf = area(np.array([[-15, -5], [-10, -5], [-10, -5.9], [10, -5.9], [10, -5], [15, -5], [15, 5], [-15, 5]]))
+    verts = wall_vertices(plan(stack(below, shelf)).layers[5])
+    front = verts[verts[:, 1] < -5.0]
+    assert len(front) >= 4 and np.ptp(front[:, 0]) > 19.0
+
+
+def test_bridge_lines_cut_short_over_air_are_dropped() -> None:
+    # the notch leaves the bridge's lines next to the front wall ending over air, held on one side:
+    # only lines held at both ends are bridges
+    segs = skin_segments(plan(stack(LEGS, rippled_bar(notch_mm=0.4))).layers[5])
+    inside, ends_off = over(segs, GAP)
+    assert np.all(ends_off[inside > 1e-6])

@@ -117,6 +117,8 @@ def test_support_free_costs_little_beyond_the_part_itself(name: str, with_time: 
         ("y55", "cloud-without-normals"),
         ("y_shape", "cloud"),
         ("y_shape", "cloud-without-normals"),
+        ("pi_3mm", "cloud"),
+        ("pi_3mm", "cloud-without-normals"),
     ],
 )
 def test_a_noisy_point_cloud_segments_like_the_mesh_and_prints_support_free(name: str, source: str) -> None:

@@ -18,7 +18,7 @@ test is needed.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import manifold3d as mf
 import numpy as np
@@ -314,4 +314,8 @@ def bridge_lines(bridge: Bridge, spacing_mm: float, min_length_mm: float) -> lis
     if not h.keep.any():
         return []
     anchored = ~in_air(bridge.air, bridge.angle_deg, spacing_mm, h.xy)
+    # a line is a bridge only when held at both ends: one cut short over air (by a ripple of the fill's
+    # edge, or a notch of the wall next to it) would hang from its anchor, and the layer above spans the
+    # line's width it leaves open
+    h = replace(h, keep=h.keep & anchored.reshape(-1, 2).all(axis=1))
     return [path for _, path in link_zigzag(h, LINK_SPACINGS * spacing_mm, anchored)]

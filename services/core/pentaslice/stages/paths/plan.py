@@ -12,6 +12,7 @@ from pentaslice.geometry.tolerance import DEFAULT_TOLERANCE, Tolerance
 from pentaslice.geometry.types import FloatArray
 from pentaslice.layers import Layer, LayerCover, LayerStack
 from pentaslice.stages.paths.bridges import bridge_lines, island_bridges
+from pentaslice.stages.paths.hold import layer_hold
 from pentaslice.stages.paths.infill import Owned, infill_lines, skin_lines
 from pentaslice.stages.paths.island import IslandPlan, plan_island
 from pentaslice.stages.paths.layer_pool import in_order
@@ -21,6 +22,7 @@ from pentaslice.stages.paths.seams import held_seams
 from pentaslice.stages.paths.sections import area_section, inset, parts, rings
 from pentaslice.stages.paths.skins import SparseMask, sparse_masks
 from pentaslice.stages.paths.spacing import line_spacing_mm
+from pentaslice.stages.paths.spans import straight_spans
 from pentaslice.stages.paths.support import SupportLayer, order_support, plan_support
 from pentaslice.stages.paths.tally import ThinTally
 from pentaslice.toolpaths import LayerPlan, Role, Toolpaths
@@ -253,8 +255,9 @@ def _layer_pieces(
     islands = [plan_island(part, mask, width, spacing, s) for part in parts(section)]
     if below is not None:
         islands = _with_bridges(islands, n, below, width, spacing, s)
-        if n > 0:
-            islands = held_seams(islands, below.coarse[n], below.coarse[n - 1], lambda: below.support_under(n), width)
+        hold = layer_hold(below.coarse[n], below.coarse[n - 1], lambda: below.support_under(n), width) if n else None
+        if hold is not None:
+            islands = held_seams(straight_spans(islands, hold), hold)
     skin, infill = _fill_pieces(islands, layer.index, width, spacing, s)
     held = plan_support(layer, width, s, support, simplify_mm)
     return _LayerPieces(
