@@ -16,6 +16,7 @@ from pentaslice.geometry.types import FloatArray
 from pentaslice.stages.paths.hatch import boundary, hatch
 from pentaslice.stages.paths.linking import link_zigzag
 from pentaslice.stages.paths.sections import inset, rings
+from pentaslice.stages.paths.strips import split_strips
 
 LINK_SPACINGS = 2.0
 """Zigzag connectors longer than this many line spacings (along the boundary) become travels."""
@@ -84,9 +85,19 @@ def fill_lines(regions: list[mf.CrossSection], families: list[LineFamily], min_l
 def skin_lines(
     regions: list[mf.CrossSection], layer_index: int, spacing_mm: float, angle_deg: float, min_length_mm: float
 ) -> list[Owned]:
-    """Solid lines at the solid line spacing, turning 90 degrees every layer."""
+    """Solid lines at the solid line spacing, turning 90 degrees every layer; narrow strips of skin are
+    hatched along their length instead (``strips``)."""
     family = LineFamily(angle_deg + 90.0 * (layer_index % 2), spacing_mm)
-    return fill_lines(regions, [family], min_length_mm)
+    rest, strips = split_strips(regions, spacing_mm)
+    out = fill_lines(rest, [family], min_length_mm)
+    for strip in strips:
+        out.extend(
+            (strip.owner, path)
+            for _, path in fill_lines(
+                [strip.region], [LineFamily(strip.angle_deg, spacing_mm, strip.phase_mm)], min_length_mm
+            )
+        )
+    return out
 
 
 def concentric_loops(
