@@ -69,7 +69,13 @@ def split_strips(regions: list[mf.CrossSection], spacing_mm: float) -> tuple[lis
 
 def _strip_lines(piece: mf.CrossSection, spacing_mm: float) -> tuple[float, float] | None:
     """(angle, phase) of the lines along ``piece`` when it is a strip, else None."""
-    box = shapely.oriented_envelope(shapely.MultiPoint(np.concatenate(rings(piece))))
+    loops = rings(piece)
+    area = piece.area()
+    perimeter = sum(float(np.linalg.norm(r - np.roll(r, 1, axis=0), axis=1).sum()) for r in loops)
+    # a strip w wide and l long has area <= w l and perimeter >= 2 l: most pieces stop here
+    if 2.0 * area > STRIP_WIDTH_SPACINGS * spacing_mm * perimeter:
+        return None
+    box = shapely.oriented_envelope(shapely.multipoints(np.concatenate(loops)))
     if not isinstance(box, shapely.Polygon):
         return None  # a degenerate piece (all its points on a line)
     corners = np.asarray(box.exterior.coords)[:4]
@@ -79,7 +85,7 @@ def _strip_lines(piece: mf.CrossSection, spacing_mm: float) -> tuple[float, floa
     width = float(lengths[short])
     if width > STRIP_WIDTH_SPACINGS * spacing_mm or lengths[long] < STRIP_ASPECT * width:
         return None
-    if piece.area() < STRIP_FILL_RATIO * float(lengths[0] * lengths[1]):
+    if area < STRIP_FILL_RATIO * float(lengths[0] * lengths[1]):
         return None
     direction = sides[long] / lengths[long]
     angle = float(np.degrees(np.arctan2(direction[1], direction[0])))
