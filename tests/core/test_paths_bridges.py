@@ -273,14 +273,27 @@ def wall_vertices(layer: LayerPlan) -> np.ndarray:
 
 
 def test_rippled_walls_cross_a_span_in_one_straight_line() -> None:
-    # the scanned bar's walls over the gap would follow its ripples and a 0.4 mm notch, each bend
-    # a new strand starting over air; across the span they run straight from leg to leg
-    tp = plan(stack(LEGS, rippled_bar(notch_mm=0.4)))
+    # the scanned bar's walls over the gap would follow its ripples, each bend a new strand starting
+    # over air; across the span they run straight from leg to leg
+    tp = plan(stack(LEGS, rippled_bar()))
     first_over_air, above = wall_vertices(tp.layers[5]), wall_vertices(tp.layers[6])
-    in_gap = (np.abs(first_over_air[:, 0]) < 4.9).sum()
-    assert in_gap == 0
+    assert (np.abs(first_over_air[:, 0]) < 4.9).sum() == 0
     # the layer above lies on the bar below it and keeps the bar's outline
     assert (np.abs(above[:, 0]) < 4.9).sum() >= 4 * 19
+
+
+def test_a_straight_wall_across_a_notch_stays_inside_the_outline() -> None:
+    # a notch 0.4 mm deep by the right leg: the walls run straight from the left leg to it, round it, and
+    # on to the right leg, never past the outline by more than the ripples' half width
+    bar = rippled_bar(notch_mm=0.4)
+    tp = plan(stack(LEGS, bar))
+    outline = shapely.Polygon(bar.islands[0].outer.points)
+    for role in (Role.OUTER_WALL, Role.INNER_WALL):
+        moves = [m.points[:, :2] for m in tp.layers[5].moves if isinstance(m, Extrusion) and m.role == role]
+        (loop,) = moves
+        assert outline.buffer(0.5 * 0.4 + 1e-6).covers(shapely.LineString(loop)), role
+        in_gap = loop[np.abs(loop[:, 0]) < 4.9]
+        assert 1 <= len(in_gap) <= 4, (role, in_gap)
 
 
 def test_a_tab_over_a_span_keeps_its_walls() -> None:

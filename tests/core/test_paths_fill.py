@@ -195,17 +195,28 @@ def test_lines_around_a_hole_link_without_crossing_it() -> None:
         assert not shapely.intersects(shapely.LineString(move.points[:, :2]), hole_poly)
 
 
+def _outline(area: Area) -> shapely.MultiPolygon:
+    return shapely.MultiPolygon([shapely.Polygon(i.outer.points, [h.points for h in i.holes]) for i in area.islands])
+
+
 def assert_inside(tp: Any, areas: list[Area]) -> None:
-    """Gap fill stays inside the outline; everything else a half line width inside it."""
+    """Gap fill stays inside the outline; everything else a half line width inside it, but for walls
+    drawn straight across a span (spans.py), whose centre line may come half a width past the outline
+    over air."""
+    below = shapely.MultiPolygon()
     for layer, area in zip(tp.layers, areas, strict=True):
-        polygons = [shapely.Polygon(i.outer.points, [h.points for h in i.holes]) for i in area.islands]
-        outline = shapely.MultiPolygon(polygons)
+        outline = _outline(area)
         # contours are simplified by tol.simplify_mm (5 um) before offsetting
         inner = outline.buffer(-0.5 * W + 6e-3, quad_segs=32)
+        reach = outline.buffer(0.5 * W + 1e-6, quad_segs=32)
+        over_air = reach.intersection(outline.difference(below).buffer(W)) if layer.index else None
         for move in extrusions(layer):
             line = shapely.LineString(move.points[:, :2])
             region = outline.buffer(1e-6) if move.role == Role.GAP_FILL else inner
+            if over_air is not None and move.role in (Role.OUTER_WALL, Role.INNER_WALL):
+                region = region.union(over_air)
             assert region.covers(line), f"layer {layer.index}: {move.role} leaves the outline"
+        below = outline
 
 
 def random_area(rects: list[tuple[float, float, float, float]], hole: tuple[float, float, float]) -> Area:

@@ -7,7 +7,9 @@ would follow those ripples. So on a layer partly over air, each wall loop's run 
 two vertices held from below (``hold.Hold.held``) is replaced by the straight line between the two held
 vertices when that line crosses a span (some point of it lies more than ``SPAN_CLEARANCE_WIDTHS`` line
 widths from anything under the layer) and no vertex of the run lies farther from it than
-``SPAN_TOLERANCE_WIDTHS`` line widths. A shelf's edge stays as it is: the line joining its two ends
+``SPAN_TOLERANCE_WIDTHS`` line widths. Where the run bends in towards the material by more than
+``SPAN_OUTWARD_WIDTHS`` (a notch), the line bends round the vertices that stick in (a taut string), so
+no wall leaves the outline. A shelf's edge stays as it is: the line joining its two ends
 runs along the layer below, not across air, and the shelf's shape is printed. So do real shapes over
 a span (a corner, a curved edge), which lie farther from the line.
 """
@@ -27,6 +29,11 @@ SPAN_TOLERANCE_WIDTHS = 2.5
 """How far (in line widths) a dropped vertex may lie from the straight line that replaces it: a scan's
 ripples (a few tenths of a mm) and the notch its surface leaves where a span meets a leg (0.7 mm on the
 scanned pi_3mm, 0.3 mm lines) are within it."""
+
+SPAN_OUTWARD_WIDTHS = 1.0
+"""How far (in line widths) the straight line may pass outside the loop's own vertices where they bend
+in: the loop lies half a width inside the outline, so over a span a wall's centre line may come half a
+width past the outline, no more (a scan's ripples); deeper notches are walked round."""
 
 SPAN_CLEARANCE_WIDTHS = 1.0
 """A line crosses a span when some point of it is this many line widths from what is under the layer."""
@@ -51,34 +58,69 @@ def _straightened(piece: Piece, hold: Hold) -> Piece:
     held = hold.held(pts)
     if not held.any():
         return piece
-    keep = ~_dropped(pts, held, air, hold, piece.width_mm)
-    if keep.all() or keep.sum() < 3:
-        return piece
-    return replace(piece, points=pts[keep])
+    loop = _straight_loop(pts, held, air, hold, piece.width_mm)
+    return piece if loop is None or len(loop) < 3 else replace(piece, points=loop)
 
 
-def _dropped(pts: FloatArray, held: np.ndarray, air: np.ndarray, hold: Hold, width_mm: float) -> np.ndarray:
-    """(n,) bool: the vertices of runs between held vertices that cross a span and lie near the line
-    joining the run's two held ends (the loop is cyclic)."""
+def _straight_loop(
+    pts: FloatArray, held: np.ndarray, air: np.ndarray, hold: Hold, width_mm: float
+) -> FloatArray | None:
+    """The loop with each run of vertices between held ones that crosses a span, and lies near the line
+    joining the run's two held ends, replaced by that line; None when no run is. Where the run bends in
+    towards the material (a notch), the line bends round it: the run becomes the taut path from end to
+    end that keeps every one of its vertices on the outer side, so the wall stays inside the outline."""
     tolerance_mm, clearance_mm = SPAN_TOLERANCE_WIDTHS * width_mm, SPAN_CLEARANCE_WIDTHS * width_mm
     n = len(pts)
     shift = int(np.argmax(held))  # start the loop at a held vertex, so no run wraps round
     order = np.roll(np.arange(n), -shift)
-    h = held[order]
-    loose = np.flatnonzero(~h)
-    dropped = np.zeros(n, dtype=bool)
+    loose = np.flatnonzero(~held[order])
     if len(loose) == 0:
-        return dropped
+        return None
     starts = loose[np.concatenate([[True], np.diff(loose) > 1])]
     ends = loose[np.concatenate([np.diff(loose) > 1, [True]])] + 1
+    pieces: list[FloatArray] = []
+    done = 0
     for start, end in zip(starts.tolist(), ends.tolist(), strict=True):
         run = order[start:end]
         if not air[run].any():
             continue
         a, b = pts[order[start - 1]], pts[order[end % n]]
-        if _farthest(pts[run], a, b) <= tolerance_mm and hold.clearance(_along(a, b, width_mm)) > clearance_mm:
-            dropped[run] = True
-    return dropped
+        if _farthest(pts[run], a, b) > tolerance_mm or hold.clearance(_along(a, b, width_mm)) <= clearance_mm:
+            continue
+        pieces += [pts[order[done:start]], _taut(pts[run], a, b, SPAN_OUTWARD_WIDTHS * width_mm)]
+        done = end
+    if not pieces:
+        return None
+    pieces.append(pts[order[done:]])
+    return np.concatenate(pieces)
+
+
+def _taut(points: FloatArray, a: FloatArray, b: FloatArray, slack_mm: float) -> FloatArray:
+    """The vertices ((k, 2) mm, ends excluded) of the taut path from ``a`` to ``b`` with every one of
+    ``points`` on or right of it (on the loop's outer side: loops keep their material on their left):
+    the upper convex hull of the points seen from the line ``a`` -> ``b``; none (the straight line) when
+    no point lies more than ``slack_mm`` left of that line."""
+    d = (b - a) / max(float(np.linalg.norm(b - a)), 1e-12)
+    rel = points - a
+    t, s = rel @ d, rel @ np.array([-d[1], d[0]])
+    if s.max() <= slack_mm:
+        return np.zeros((0, 2))
+    length = float((b - a) @ d)
+    ts = np.concatenate([[-np.inf], np.clip(t, 0.0, length), [np.inf]])
+    coords = np.column_stack(
+        [np.concatenate([[0.0], np.clip(t, 0.0, length), [length]]), np.concatenate([[0.0], s, [0.0]])]
+    )
+    hull: list[int] = []
+    for i in np.argsort(ts, kind="stable").tolist():
+        while len(hull) >= 2:
+            o, m = coords[hull[-2]], coords[hull[-1]]
+            if (m[0] - o[0]) * (coords[i][1] - o[1]) - (m[1] - o[1]) * (coords[i][0] - o[0]) < 0.0:
+                break  # a right turn: m stays on the hull
+            hull.pop()
+        hull.append(i)
+    inner = [i - 1 for i in hull[1:-1]]
+    out: FloatArray = points[inner]
+    return out
 
 
 def _along(a: FloatArray, b: FloatArray, step_mm: float) -> FloatArray:
