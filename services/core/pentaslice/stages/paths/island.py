@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 
 import manifold3d as mf
 import numpy as np
@@ -35,6 +36,14 @@ class IslandPlan:
     thin_regions: int
     """Parts thinner than one line width (no wall fits), for the warning."""
     bridges: tuple[Bridge, ...] = ()
+
+
+def with_walls(islands: list[IslandPlan], change: Callable[[Piece], Piece]) -> list[IslandPlan]:
+    """``islands`` with ``change`` applied to each of their wall pieces."""
+    return [
+        replace(island, wall_levels=tuple(tuple(change(piece) for piece in level) for level in island.wall_levels))
+        for island in islands
+    ]
 
 
 def split_solid(fill: mf.CrossSection, mask: SparseMask, expand_mm: float) -> tuple[mf.CrossSection, mf.CrossSection]:

@@ -13,17 +13,13 @@ from __future__ import annotations
 from dataclasses import replace
 
 from pentaslice.stages.paths.hold import Hold
-from pentaslice.stages.paths.island import IslandPlan
+from pentaslice.stages.paths.island import IslandPlan, with_walls
 from pentaslice.stages.paths.ordering import Piece
 
 
 def held_seams(islands: list[IslandPlan], hold: Hold) -> list[IslandPlan]:
     """``islands`` of a layer partly over air, their loops marked where ``hold`` holds them."""
-    out = []
-    for island in islands:
-        levels = tuple(tuple(_marked(piece, hold) for piece in level) for level in island.wall_levels)
-        out.append(replace(island, wall_levels=levels))
-    return out
+    return with_walls(islands, lambda piece: _marked(piece, hold))
 
 
 def _marked(piece: Piece, hold: Hold) -> Piece:

@@ -22,7 +22,7 @@ import numpy as np
 
 from pentaslice.geometry.types import FloatArray
 from pentaslice.stages.paths.hold import Hold
-from pentaslice.stages.paths.island import IslandPlan
+from pentaslice.stages.paths.island import IslandPlan, with_walls
 from pentaslice.stages.paths.ordering import Piece
 
 SPAN_TOLERANCE_WIDTHS = 2.5
@@ -41,11 +41,7 @@ SPAN_CLEARANCE_WIDTHS = 1.0
 
 def straight_spans(islands: list[IslandPlan], hold: Hold) -> list[IslandPlan]:
     """``islands`` of a layer partly over air, with their wall loops straight across the air."""
-    out = []
-    for island in islands:
-        levels = tuple(tuple(_straightened(piece, hold) for piece in level) for level in island.wall_levels)
-        out.append(replace(island, wall_levels=levels))
-    return out
+    return with_walls(islands, lambda piece: _straightened(piece, hold))
 
 
 def _straightened(piece: Piece, hold: Hold) -> Piece:
