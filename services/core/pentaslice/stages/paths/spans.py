@@ -19,6 +19,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
+import shapely
 
 from pentaslice.geometry.types import FloatArray
 from pentaslice.stages.paths.hold import Hold
@@ -98,25 +99,21 @@ def _taut(points: FloatArray, a: FloatArray, b: FloatArray, slack_mm: float) -> 
     no point lies more than ``slack_mm`` left of that line."""
     d = (b - a) / max(float(np.linalg.norm(b - a)), 1e-12)
     rel = points - a
-    t, s = rel @ d, rel @ np.array([-d[1], d[0]])
+    s = rel @ np.array([-d[1], d[0]])
     if s.max() <= slack_mm:
         return np.zeros((0, 2))
     length = float((b - a) @ d)
-    ts = np.concatenate([[-np.inf], np.clip(t, 0.0, length), [np.inf]])
-    coords = np.column_stack(
-        [np.concatenate([[0.0], np.clip(t, 0.0, length), [length]]), np.concatenate([[0.0], s, [0.0]])]
-    )
-    hull: list[int] = []
-    for i in np.argsort(ts, kind="stable").tolist():
-        while len(hull) >= 2:
-            o, m = coords[hull[-2]], coords[hull[-1]]
-            if (m[0] - o[0]) * (coords[i][1] - o[1]) - (m[1] - o[1]) * (coords[i][0] - o[0]) < 0.0:
-                break  # a right turn: m stays on the hull
-            hull.pop()
-        hull.append(i)
-    inner = [i - 1 for i in hull[1:-1]]
-    out: FloatArray = points[inner]
-    return out
+    # in the chord's frame (along, left), points past the ends counted at the ends
+    frame = np.column_stack([np.clip(rel @ d, 0.0, length), s])
+    hull = shapely.convex_hull(shapely.multipoints(np.vstack([[0.0, 0.0], [length, 0.0], frame])))
+    if not isinstance(hull, shapely.Polygon):
+        return np.zeros((0, 2))
+    corners = shapely.get_coordinates(hull.exterior)[:-1]
+    upper = corners[corners[:, 1] > 0.0]
+    # the hull's corners are the input coordinates themselves: look the points up by them
+    index = {(float(t), float(v)): i for i, (t, v) in enumerate(frame)}
+    taut: FloatArray = points[[index[(float(t), float(v))] for t, v in upper[np.argsort(upper[:, 0])]]]
+    return taut
 
 
 def _along(a: FloatArray, b: FloatArray, step_mm: float) -> FloatArray:
@@ -129,8 +126,4 @@ def _along(a: FloatArray, b: FloatArray, step_mm: float) -> FloatArray:
 
 def _farthest(points: FloatArray, a: FloatArray, b: FloatArray) -> float:
     """The largest distance from ``points`` ((k, 2) mm) to the segment ``a``-``b``."""
-    ab = b - a
-    length2 = float(ab @ ab)
-    t = np.zeros(len(points)) if length2 == 0.0 else np.clip((points - a) @ ab / length2, 0.0, 1.0)
-    gap = points - (a + t[:, None] * ab)
-    return float(np.sqrt(np.einsum("ij,ij->i", gap, gap).max()))
+    return float(shapely.distance(shapely.linestrings([a, b]), shapely.points(points)).max())

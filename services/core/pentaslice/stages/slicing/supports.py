@@ -50,10 +50,10 @@ def support_areas(
     lattice = _lattice(plan.columns, settings) if plan.style == "columns" else None
     out: list[tuple[Area, Area]] = []
     cached: tuple[mf.CrossSection, mf.CrossSection] = (mf.CrossSection(), mf.CrossSection())
+    grow = settings.horizontal_expansion_mm
     for k in range(n):
         body_changed, roof_changed = body_masks.advance(k), roof_masks.advance(k)
         if body_changed or roof_changed:
-            grow = settings.horizontal_expansion_mm
             body = _cells_section(plan.columns, body_masks.mask(), grow) if body_changed else cached[0]
             if body_changed and lattice is not None and not body.is_empty():
                 body = body ^ lattice
