@@ -77,9 +77,11 @@ def test_header_names_the_kinematics_and_the_safe_height() -> None:
     }
     moves = read_gcode(program.text)
     assert moves.kinematics == described
-    # Both axes pass through (100, 100, 0): the 60 mm table rim is farther out than the small part.
-    assert program.safe_z_mm == pytest.approx(60.0 + 7.0)
-    assert float(moves.metadata["safe_z_mm"]) == pytest.approx(67.0)
+    # The 60 mm table rim bounds every pose at 67 mm, but the nozzle turns over the small part's centre:
+    # only the table within the carriage's reach rises under it.
+    assert program.safe_z_mm is not None and 7.0 + 2.0 < program.safe_z_mm < 60.0 + 7.0
+    assert float(moves.metadata["safe_z_mm"]) == pytest.approx(program.safe_z_mm, abs=1e-3)
+    assert moves.end[moves.table_moves][0, 2] == pytest.approx(program.safe_z_mm, abs=1e-3)
     assert [(p.component, p.first_layer, p.layer_count) for p in program.poses] == [(0, 0, 10), (1, 10, 8)]
     a_deg, c_deg = program.poses[1].a_deg, program.poses[1].c_deg
     assert a_deg == pytest.approx(35.0) and np.allclose(kinematics_for(PROFILE).tool_axis(a_deg, c_deg), BRANCH)
@@ -94,12 +96,13 @@ def test_the_table_turns_only_between_components_after_a_lift() -> None:
     assert len(turns) == 1
     [turn] = turns
     assert moves.layer[turn] == 10 and moves.component[turn] == 1
-    assert np.array_equal(moves.start[turn], moves.end[turn]) and moves.end[turn, 2] >= 65.0
+    safe_z = moves.end[turn, 2]
+    assert np.array_equal(moves.start[turn], moves.end[turn]) and safe_z >= 2.0 + 5.0
     # Between the last extrusion and the turn: a retraction and the lift, nothing extruding.
     last = np.flatnonzero(moves.extruding[:turn]).max()
     between = slice(last + 1, turn)
     assert not moves.extruding[between].any() and moves.e[between].sum() < 0.0
-    assert moves.end[turn - 1, 2] == pytest.approx(65.0)
+    assert moves.end[turn - 1, 2] == pytest.approx(safe_z)
     # Every extrusion is printed in its component's pose, and no axis turns while extruding.
     poses = {0: (0.0, 0.0), 1: tuple(moves.rotary_end[turn])}
     extruding = moves.extruding
@@ -107,7 +110,7 @@ def test_the_table_turns_only_between_components_after_a_lift() -> None:
         rows = extruding & (moves.component == component)
         assert rows.any() and np.allclose(moves.rotary_start[rows], pose) and np.allclose(moves.rotary_end[rows], pose)
     # After the turn the nozzle moves above the next first point at the safe height, then down.
-    assert moves.end[turn + 1, 2] == pytest.approx(65.0) and moves.end[turn + 2, 2] < 5.0
+    assert moves.end[turn + 1, 2] == pytest.approx(safe_z) and moves.end[turn + 2, 2] < 5.0
     assert np.array_equal(moves.end[turn + 2, :2], moves.end[turn + 1, :2])
 
 
@@ -198,7 +201,9 @@ def test_c_unwraps_across_components() -> None:
     assert np.allclose(moves.rotary_end[moves.table_moves][:, 1], turns[1:])
     # Each turn at the first layer of a component, with the nozzle at the safe height.
     assert moves.layer[moves.table_moves].tolist() == [p.first_layer for p in program.poses[1:]]
-    assert program.safe_z_mm is not None and np.all(moves.end[moves.table_moves, 2] >= program.safe_z_mm)
+    # The header names the highest of the turns' lifts.
+    assert program.safe_z_mm is not None
+    assert moves.end[moves.table_moves, 2].max() == pytest.approx(program.safe_z_mm, abs=1e-3)
 
 
 def test_limits_are_errors() -> None:
@@ -210,8 +215,8 @@ def test_limits_are_errors() -> None:
     )
     with pytest.raises(MeshError, match=r"X reaches 201\.00 mm"):
         write_gcode(far, GcodeSettings(), PROFILE)
-    with pytest.raises(MeshError, match=r"Z = 205\.0 mm .* reaches 200 mm"):
-        write_gcode(_two_components(), GcodeSettings(), PROFILE, safe_lift_mm=145.0)
+    with pytest.raises(MeshError, match=r"Z = 2\d\d\.\d mm .* reaches 200 mm"):
+        write_gcode(_two_components(), GcodeSettings(), PROFILE, safe_lift_mm=190.0)
     mixed = _two_components()
     plan = mixed.layers[12]
     wrong = Extrusion(Role.SKIN, plan.moves[1].points, 0.33, 0.2, tool_axis=np.array([0.0, 0.0, 1.0]))
@@ -245,3 +250,80 @@ def test_three_axis_files_read_as_before() -> None:
     turned = read_gcode("G1 X1 Y1\nG0 A10 C-20\nG91\nG0 C5\nG90\nG92 A0\nG0 A3\n")
     assert turned.rotary_end.tolist() == [[0.0, 0.0], [10.0, -20.0], [10.0, -15.0], [3.0, -15.0]]
     assert turned.table_moves.tolist() == [False, True, True, True]
+
+
+def _dense(points: np.ndarray, spacing: float) -> np.ndarray:
+    """Points along the segments starts[i] -> ends[i] ((2, k, 3)), at most ``spacing`` apart."""
+    starts, ends = points
+    pieces = np.maximum(np.ceil(np.linalg.norm(ends - starts, axis=1) / spacing), 1).astype(int)
+    seg = np.repeat(np.arange(len(starts)), pieces + 1)
+    t = np.concatenate([np.linspace(0.0, 1.0, k + 1) for k in pieces])
+    return starts[seg] + t[:, None] * (ends - starts)[seg]
+
+
+def _table_top(spacing: float) -> np.ndarray:
+    ticks = np.arange(-60.0, 60.0 + spacing / 2, spacing)
+    gx, gy = np.meshgrid(ticks, ticks)
+    disc = np.column_stack([gx.ravel(), gy.ravel()])
+    disc = disc[np.hypot(disc[:, 0], disc[:, 1]) <= 60.0]
+    angles = np.linspace(0.0, 2.0 * np.pi, 2000, endpoint=False)
+    flat = np.concatenate([disc, 60.0 * np.column_stack([np.cos(angles), np.sin(angles)])]) + CENTRE[:2]
+    return np.column_stack([flat, np.zeros(len(flat))])
+
+
+def _assert_turns_clear(text: str, lift_mm: float) -> list[float]:
+    """Every table move, read back, keeps the nozzle body (grown by nothing, lowered by ``lift_mm``) off
+    the printed material and the table, sampled far finer than the writer does, through the whole turn
+    and the travel after it. Returns the heights of the turns."""
+    body = PROFILE.nozzle_body
+    tan_half = math.tan(math.radians(body.tip_cone_half_angle_deg))
+    reach = max(body.carriage_radius_mm, body.cone_length_mm * tan_half)
+    kinematics = TableAC.from_profile(PROFILE)
+    moves = read_gcode(text)
+    part = in_part_coordinates(moves)
+    table = _table_top(1.0)
+    heights = []
+    for turn in np.flatnonzero(moves.table_moves):
+        printed = part.extruding & (np.arange(len(part.e)) < turn)
+        if not printed.any():
+            continue
+        obstacles = np.concatenate([_dense(np.stack([part.start[printed], part.end[printed]]), 0.5), table])
+        tip = moves.end[turn]
+        (a0, c0), (a1, c1) = moves.rotary_start[turn], moves.rotary_end[turn]
+        travel = moves.end[turn + 1]
+        poses = [(a0 + t * (a1 - a0), c0 + t * (c1 - c0), tip) for t in np.linspace(0.0, 1.0, 361)]
+        poses += [(a1, c1, tip + t * (travel - tip)) for t in np.linspace(0.0, 1.0, 101)]
+        for a_deg, c_deg, nozzle in poses:
+            machine = kinematics.to_machine(obstacles, a_deg, c_deg)
+            rho = np.hypot(machine[:, 0] - nozzle[0], machine[:, 1] - nozzle[1])
+            above = machine[:, 2] - (nozzle[2] - lift_mm)
+            underside = np.where(rho <= body.cone_length_mm * tan_half, rho / tan_half, body.cone_length_mm)
+            inside = (rho <= reach) & (above > underside + 1e-6)
+            assert not inside.any(), f"the body hits {machine[inside][0]} turning to A={a_deg:.1f} C={c_deg:.1f}"
+        heights.append(float(tip[2]))
+    return heights
+
+
+def _branches_around(heights_mm: list[float]) -> Toolpaths:
+    """A base and a branch (30 degrees off vertical) every 90 degrees of heading, as tall as given."""
+    up = np.array([0.0, 0.0, 1.0])
+    plans = [_layer(i, 0, CENTRE, up, 0.2 * (i + 1), 12.0) for i in range(4)]
+    top = CENTRE + np.array([0.0, 0.0, 0.8])
+    for k, length in enumerate(heights_mm):
+        h = math.radians(80.0 + 90.0 * k)
+        n = np.array([0.5 * math.sin(h), 0.5 * math.cos(h), math.sqrt(0.75)])
+        plans += [_layer(len(plans) + i, k + 1, top, n, 0.2 * (i + 1), 4.0) for i in range(round(length / 0.2))]
+    return Toolpaths(tuple(plans))
+
+
+def test_each_turn_lifts_only_as_high_as_what_turns_under_the_nozzle() -> None:
+    """The lift clears the nozzle body over the whole turn and the travel after it, by the lift setting,
+    and no more than it must: a taller branch turning under the nozzle raises it, and the sphere bound
+    (table rim plus lift, 65 mm) is never needed for these small parts."""
+    short = write_gcode(_branches_around([2.0, 2.0, 2.0, 2.0]), GcodeSettings(), PROFILE, safe_lift_mm=5.0)
+    tall = write_gcode(_branches_around([2.0, 16.0, 2.0, 16.0]), GcodeSettings(), PROFILE, safe_lift_mm=5.0)
+    low, high = _assert_turns_clear(short.text, 5.0), _assert_turns_clear(tall.text, 5.0)
+    assert len(low) == len(high) == 4 and max(low) < 30.0 and max(high) < 65.0
+    # After a 16 mm branch, the turn starts with the nozzle at its top: at least 16 cos 30 + 5 mm up.
+    assert high[2] > low[2] + 5.0 and high[2] >= 0.8 + 16.0 * math.sqrt(0.75) + 5.0
+    assert _assert_turns_clear(write_gcode(_two_components(), GcodeSettings(), PROFILE).text, 5.0)

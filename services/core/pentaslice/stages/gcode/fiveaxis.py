@@ -11,15 +11,16 @@ runs, so printing feedrates stay exact.
 from __future__ import annotations
 
 import itertools
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from pentaslice.geometry.types import FloatArray
 from pentaslice.kinematics import Cartesian, TableAC
+from pentaslice.stages.gcode.turn_height import Turn, sphere_height_mm, turn_heights_mm
 from pentaslice.toolpaths import Z_AXIS, Extrusion, LayerPlan, Move, Toolpaths, Travel
 from pentaslice_contracts.errors import MeshError
+from pentaslice_contracts.profiles import NozzleBody
 
 SAME_AXIS = 1e-6
 """Tool axes closer than this (unit vectors, any component) are the same axis."""
@@ -111,29 +112,6 @@ def component_poses(toolpaths: Toolpaths, kinematics: TableAC) -> tuple[Componen
     return tuple(poses)
 
 
-def _points(toolpaths: Toolpaths) -> FloatArray:
-    """(n, 3) float64 mm: every extrusion and travel point of the program, part coordinates."""
-    chunks = [np.zeros((0, 3))]
-    for plan in toolpaths.layers:
-        chunks.extend(m.points if isinstance(m, Extrusion) else np.reshape(m.to, (1, 3)) for m in plan.moves)
-    return np.concatenate(chunks)
-
-
-def safe_height_mm(toolpaths: Toolpaths, kinematics: TableAC, lift_mm: float) -> float:
-    """Machine Z (mm) above which the nozzle tip clears the part and the table in every pose, plus ``lift_mm``.
-
-    Whatever the angles, a part point p stays within |c - a| + |p - c| of the A axis point a, so the
-    sphere about a through the farthest part point or table rim point (the table's top is part z = 0)
-    bounds everything that turns.
-    """
-    a = np.asarray(kinematics.a_axis_point)
-    c = np.asarray(kinematics.c_axis_point)
-    points = _points(toolpaths)
-    part_mm = float(np.linalg.norm(points - c, axis=1).max(initial=0.0))
-    table_mm = math.hypot(kinematics.table_radius_mm, c[2])
-    return float(a[2] + np.linalg.norm(c - a) + max(part_mm, table_mm) + lift_mm)
-
-
 def _map_plan(plan: LayerPlan, kinematics: TableAC, pose: ComponentPose) -> LayerPlan:
     """``plan`` in machine coordinates: every point mapped, tool axis +Z, z_mm the layer plane's machine Z."""
     a_deg, c_deg = pose.a_deg, pose.c_deg
@@ -160,29 +138,62 @@ def _map_plan(plan: LayerPlan, kinematics: TableAC, pose: ComponentPose) -> Laye
     return LayerPlan(plan.index, top_z, plan.height_mm, tuple(moves), plan.component, Z_AXIS)
 
 
-def table_program(toolpaths: Toolpaths, kinematics: TableAC, safe_lift_mm: float) -> TableProgram:
+def table_program(toolpaths: Toolpaths, kinematics: TableAC, safe_lift_mm: float, body: NozzleBody) -> TableProgram:
     """The layers in machine coordinates and a table move before every run of one component.
 
-    Raises ``MeshError`` for an unreachable tool axis and for a safe height above the machine's Z range.
+    Each move lifts ``safe_lift_mm`` clear of what turns under the nozzle ``body`` (``turn_height``);
+    before the first run, where the nozzle starts is unknown, it lifts above the sphere everything
+    turns within. Raises ``MeshError`` for an unreachable tool axis and for a lift
+    above the machine's Z range.
     """
     volume = kinematics.volume
     if volume is None:
         raise ValueError("a table machine without a work volume cannot be written for")
     poses = component_poses(toolpaths, kinematics)
-    safe_z = safe_height_mm(toolpaths, kinematics, safe_lift_mm)
-    if poses and safe_z > volume.height_mm:
-        raise MeshError(
-            f"turning the table safely needs the nozzle at Z = {safe_z:.1f} mm (clear of the part and the"
-            f" {kinematics.table_radius_mm:g} mm table), the machine reaches {volume.height_mm:g} mm; use a smaller"
-            " part or a smaller fiveaxis.safe_lift_mm"
-        )
     layers: list[LayerPlan] = []
+    turns: dict[int, Turn] = {}
+    for n, pose in enumerate(poses):
+        run = [
+            _map_plan(plan, kinematics, pose)
+            for plan in toolpaths.layers[pose.first_layer : pose.first_layer + pose.layer_count]
+        ]
+        leave, arrive = _last_point(layers), _first_point(run)
+        if n > 0 and leave is not None and arrive is not None:
+            before = (poses[n - 1].a_deg, poses[n - 1].c_deg)
+            turns[n] = Turn(before, (pose.a_deg, pose.c_deg), leave, arrive, pose.first_layer)
+        layers.extend(run)
+    bound = sphere_height_mm(toolpaths, kinematics, safe_lift_mm)
+    heights = dict(
+        zip(turns, turn_heights_mm(toolpaths, kinematics, body, list(turns.values()), safe_lift_mm), strict=True)
+    )
     moves: dict[int, TableMove] = {}
     before = (0.0, 0.0)
-    for pose in poses:
+    for n, pose in enumerate(poses):
+        safe_z = heights.get(n, bound)
+        if safe_z > volume.height_mm and (n > 0 or (pose.a_deg, pose.c_deg) != (0.0, 0.0)):
+            raise MeshError(
+                f"turning the table safely needs the nozzle at Z = {safe_z:.1f} mm (clear of the part and the"
+                f" {kinematics.table_radius_mm:g} mm table), the machine reaches {volume.height_mm:g} mm; use a smaller"
+                " part or a smaller fiveaxis.safe_lift_mm"
+            )
         time_s = kinematics.rotation_time_s(*before, pose.a_deg, pose.c_deg)
         moves[pose.first_layer] = TableMove(pose.first_layer, pose.component, pose.a_deg, pose.c_deg, safe_z, time_s)
         before = (pose.a_deg, pose.c_deg)
-        run = toolpaths.layers[pose.first_layer : pose.first_layer + pose.layer_count]
-        layers.extend(_map_plan(plan, kinematics, pose) for plan in run)
-    return TableProgram(tuple(layers), moves, poses, safe_z, volume)
+    highest = max((moves[p.first_layer].safe_z_mm for p in poses[1:]), default=bound)
+    return TableProgram(tuple(layers), moves, poses, highest, volume)
+
+
+def _last_point(layers: list[LayerPlan]) -> FloatArray | None:
+    for plan in reversed(layers):
+        if plan.moves:
+            last = plan.moves[-1]
+            return last.points[-1] if isinstance(last, Extrusion) else np.asarray(last.to, dtype=np.float64)
+    return None
+
+
+def _first_point(layers: list[LayerPlan]) -> FloatArray | None:
+    for plan in layers:
+        if plan.moves:
+            first = plan.moves[0]
+            return first.points[0] if isinstance(first, Extrusion) else np.asarray(first.to, dtype=np.float64)
+    return None

@@ -116,7 +116,7 @@ def write_gcode(
     poses: tuple[ComponentPose, ...] = ()
     safe_z_mm: float | None = None
     if isinstance(kinematics, TableAC):
-        table = table_program(toolpaths, kinematics, safe_lift_mm)
+        table = table_program(toolpaths, kinematics, safe_lift_mm, profile.nozzle_body)
         plans, table_moves, poses, safe_z_mm = table.layers, table.moves, table.poses, table.safe_z_mm
         volume, rotary_feed = table.volume, round(kinematics.rotary_feed_deg_s * 60.0)
     else:
