@@ -268,3 +268,23 @@ def test_real_model_every_layer_planned_inside_its_outline() -> None:
     for layer, source in zip(tp.layers, st_.layers, strict=True):
         assert bool(extrusions(layer, Role.OUTER_WALL)) == (not source.area.is_empty)
     assert_inside(tp, [layer.area for layer in st_.layers])
+
+
+def _rect(hx: float, hy: float) -> Area:
+    return Area((Island(Loop(np.array([[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]]))),))
+
+
+def test_skin_and_infill_are_one_nearest_first_tour() -> None:
+    """Under a narrower bar, top skin lies in two bands with infill between them. The nozzle goes from
+    the first band through the infill to the second, not across the infill twice (band, band, infill)."""
+    tp = plan(stack([_rect(10, 10)] * 10 + [_rect(4, 10)] * 10), top_layers=3, bottom_layers=3, skin_anchor_mm=0.4)
+    for layer in tp.layers[7:10]:
+        roles, travel, here = [], 0.0, None
+        for move in extrusions(layer):
+            if here is not None:
+                travel += float(np.linalg.norm(move.points[0, :2] - here))
+            here = move.points[-1, :2]
+            if not roles or roles[-1] != move.role:
+                roles.append(move.role)
+        assert roles == [Role.INNER_WALL, Role.OUTER_WALL, Role.SKIN, Role.INFILL, Role.SKIN]
+        assert travel < 20.0  # 25 mm when each band and the infill are visited group by group

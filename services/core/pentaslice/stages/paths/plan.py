@@ -163,10 +163,10 @@ def _order_island(
 def _island_groups(
     island: _Walled, skin: list[Piece], infill: list[Piece], s: PathSettings
 ) -> list[tuple[list[Piece], str]]:
-    """Walls (inner first unless ``outer_wall_first``), then gap fill, skin and infill."""
+    """Walls (inner first unless ``outer_wall_first``), then gap fill, then skin and infill together."""
     levels = island.wall_levels if s.outer_wall_first else island.wall_levels[::-1]
     groups = [(list(lv), s.seam) for lv in levels]
-    return [*groups, (list(island.gap_fill), "nearest"), (skin, "nearest"), (infill, "nearest")]
+    return [*groups, (list(island.gap_fill), "nearest"), ([*skin, *infill], "nearest")]
 
 
 def _nearest_island(outlines: list[FloatArray], boxes: FloatArray, left: np.ndarray, here: FloatArray) -> int:
