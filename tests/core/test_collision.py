@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from pentaslice.fiveaxis.collision import Collision, body_radius_mm, check_collisions
-from pentaslice.toolpaths import Extrusion, LayerPlan, Role, Toolpaths
+from pentaslice.toolpaths import Extrusion, LayerPlan, Role, Toolpaths, Travel
 from pentaslice_contracts.profiles import NozzleBody, load_profile
 
 PROFILE = load_profile("five-axis-ac")  # cone 40 degrees x 8 mm, carriage 25 mm radius up to 40 mm
@@ -126,3 +126,23 @@ def test_body_radius_is_the_cone_then_the_carriage() -> None:
 def test_empty_toolpaths() -> None:
     report = check_collisions(Toolpaths((LayerPlan(0, 0.2, 0.2, ()),)), PROFILE, clearance_mm=0.5)
     assert report.ok and report.checked_layers == 0
+
+
+def test_a_travel_over_a_taller_component_hits_it() -> None:
+    """A 2 mm post rises 3 mm above the next component's layers, midway between its two squares, 24 mm
+    apart: the body at every extrusion point clears it, but the travel between the squares runs through it."""
+    post = _tower(0, 0, (100.0, 100.0), 25, 2.0)
+    plans = list(post)
+    for i in range(10):
+        z = 0.2 * (i + 1)
+        left, right = (_square(25 + i, 1, np.array([x, 100.0, z]), UP, 4.0).moves[0] for x in (88.0, 112.0))
+        moves = (left, Travel(right.points[0], retract=True), right)
+        plans.append(LayerPlan(25 + i, z, 0.2, moves, 1, UP))
+    report = check_collisions(Toolpaths(tuple(plans)), PROFILE, clearance_mm=0.5)
+    assert report.count == 10
+    first = report.collisions[0]
+    assert (first.component, first.layer_index, first.kind) == (1, 25, "printed")
+    assert abs(first.point[0] - 100.0) <= 1.0 + 0.5 and first.point[2] > 2.0
+    # Without the travel, nothing is hit: the squares alone are clear of the post.
+    alone = [LayerPlan(p.index, p.z_mm, 0.2, (p.moves[0],), 1, UP) for p in plans[25:]]
+    assert check_collisions(Toolpaths((*post, *alone)), PROFILE, clearance_mm=0.5).ok

@@ -3,11 +3,12 @@
 The nozzle body (``NozzleBody``) is a cone of the profile's half-angle around the tool axis with its
 tip at the nozzle tip, then the carriage, a cylinder, up to the carriage height; the check grows it
 by a clearance. For every layer, each extrusion point (sampled along the paths) is a tip position,
-and the obstacles are every extrusion of earlier layers (sampled the same way, each grown by half
-its bead width; earlier components thinned to one centroid per voxel, so a point may be off by half
-a voxel diagonal, 0.43 mm at the default 0.5 mm) and the table's disc (part z = 0, below the part).
-Material less than half a layer above a layer's plane does not count: the nozzle tip itself rides
-at that height.
+and so is each point along the travels between them: a travel at layer height can pass over an
+earlier component that rises above the layer where no extrusion comes near it. The obstacles are
+every extrusion of earlier layers (sampled the same way, each grown by half its bead width; earlier
+components thinned to one centroid per voxel, so a point may be off by half a voxel diagonal, 0.43
+mm at the default 0.5 mm) and the table's disc (part z = 0, below the part). Material less than half
+a layer above a layer's plane does not count: the nozzle tip itself rides at that height.
 
 Each run of one component's layers is checked in its own frame, build direction up: obstacles come
 sorted by height, so a layer's candidates (above its plane, below the carriage top) are one slice;
@@ -120,6 +121,30 @@ def _sample_paths(toolpaths: Toolpaths, spacing_mm: float) -> _Samples:
     return _Samples(np.concatenate([along, points[ends]])[order], layer[source], half[source])
 
 
+def _sample_travels(toolpaths: Toolpaths, spacing_mm: float) -> tuple[FloatArray, IntArray]:
+    """Points ((k, 3) mm) along every travel inside a run of one component, at most ``spacing_mm`` apart,
+    with their layers' program positions ((k,), ascending). A run's first travel comes after the table
+    move, whose lift ``turn_height`` clears, so it is left out."""
+    chunks: list[FloatArray] = [np.zeros((0, 3))]
+    layers: list[IntArray] = [np.zeros(0, dtype=np.int64)]
+    here: FloatArray | None = None
+    for position, plan in enumerate(toolpaths.layers):
+        if position and plan.component != toolpaths.layers[position - 1].component:
+            here = None
+        for move in plan.moves:
+            if isinstance(move, Extrusion):
+                here = move.points[-1]
+                continue
+            to = np.asarray(move.to, dtype=np.float64)
+            if here is not None:
+                pieces = max(math.ceil(float(np.linalg.norm(to - here)) / spacing_mm), 1)
+                t = np.linspace(0.0, 1.0, pieces + 1)[:, None]
+                chunks.append(here + t * (to - here))
+                layers.append(np.full(pieces + 1, position, dtype=np.int64))
+            here = to
+    return np.concatenate(chunks), np.concatenate(layers)
+
+
 def _thin(samples: _Samples, voxel_mm: float, runs: list[tuple[int, int]]) -> _Samples:
     """One point per voxel and run of layers: the centroid of the run's samples in it, marked as printed
     with the run's last layer (later runs see a run whole; a run's own layers use the samples themselves).
@@ -218,6 +243,7 @@ class _Checker:
         self.clearance = clearance_mm
         self.runs = _runs(toolpaths)
         self.tips = _sample_paths(toolpaths, sample_mm)
+        self.travels, self.travel_layer = _sample_travels(toolpaths, sample_mm)
         self.printed = _thin(self.tips, sample_mm, self.runs)
         self.table = _table_points(profile, sample_mm)
         body = self.body
@@ -229,14 +255,18 @@ class _Checker:
         self.checked = 0
 
     def run(self, start: int, stop: int) -> None:
-        """Check layers [start, stop) of the program, one component printed along one tool axis."""
+        """Check layers [start, stop) of the program, one component printed along one tool axis: the body
+        at every extrusion point and along every travel between them."""
         layers = self.toolpaths.layers
         frame = _frame(layers[start].tool_axis)
         bounds = np.searchsorted(self.tips.layer, np.arange(start, stop + 1))
         tips = self.tips.points[bounds[0] : bounds[-1]] @ frame.T
         if len(tips) == 0:
             return
-        part, fixed, own, own_layer = self._obstacles(start, slice(int(bounds[0]), int(bounds[-1])), frame, tips)
+        moving = np.searchsorted(self.travel_layer, np.arange(start, stop + 1))
+        travels = self.travels[moving[0] : moving[-1]] @ frame.T
+        reach = np.concatenate([tips, travels])
+        part, fixed, own, own_layer = self._obstacles(start, slice(int(bounds[0]), int(bounds[-1])), frame, tips, reach)
         own_highest = np.maximum.accumulate(own.height) if len(own.height) else own.height
         for position in range(start, stop):
             lo, hi = int(bounds[position - start] - bounds[0]), int(bounds[position - start + 1] - bounds[0])
@@ -254,16 +284,19 @@ class _Checker:
                 # Earlier layers of the run itself rise above this one's plane (the run's layers do not rise).
                 h = own.height[:earlier]
                 candidates.append(own.pick(np.flatnonzero((h > floor) & (h <= top))))
-            hits = self._layer(tips[lo:hi], base, candidates)
+            a, b = int(moving[position - start] - moving[0]), int(moving[position - start + 1] - moving[0])
+            layer_tips = tips[lo:hi] if a == b else np.concatenate([tips[lo:hi], travels[a:b]])
+            hits = self._layer(layer_tips, base, candidates)
             if hits is not None:
-                self._record(position, hits, part, frame, tips[lo:hi])
+                self._record(position, hits, part, frame, layer_tips)
 
     def _obstacles(
-        self, start: int, own_rows: slice, frame: FloatArray, tips: FloatArray
+        self, start: int, own_rows: slice, frame: FloatArray, tips: FloatArray, reach: FloatArray
     ) -> tuple[FloatArray, _Obstacles, _Obstacles, IntArray]:
         """What the run starting at ``start`` can hit, in its ``frame``: ``part`` ((k, 3) mm, part coordinates,
         the rows ``source`` points into), earlier runs (thinned) with the table sorted by height, the run's own
-        samples (``own_rows`` of the tips, ``tips`` in the frame) in print order, and their layers."""
+        samples (``own_rows`` of the tips, ``tips`` in the frame) in print order, and their layers. Only what
+        the body can reach from some point of ``reach`` ((r, 3) mm, frame: tips and travels) is kept."""
         before = self.printed.layer < start
         part = np.concatenate([self.printed.points[before], self.table, self.tips.points[own_rows]])
         earlier = len(part) - len(tips)
@@ -272,9 +305,9 @@ class _Checker:
         grow = np.concatenate([self.printed.half_width[before], zeros, self.tips.half_width[own_rows]]) + self.clearance
         kind = np.repeat([0, 1, 2], [int(before.sum()), len(self.table), len(tips)])
         # Only what some layer of the run can reach: within the run's footprint and below its carriage.
-        low, high = tips[:, :2].min(axis=0) - self.reach, tips[:, :2].max(axis=0) + self.reach
+        low, high = reach[:, :2].min(axis=0) - self.reach, reach[:, :2].max(axis=0) + self.reach
         keep = np.all((local[:, :2] >= low) & (local[:, :2] <= high), axis=1)
-        keep &= (local[:, 2] > tips[:, 2].min()) & (local[:, 2] <= tips[:, 2].max() + self.body.carriage_height_mm)
+        keep &= (local[:, 2] > reach[:, 2].min()) & (local[:, 2] <= reach[:, 2].max() + self.body.carriage_height_mm)
         fixed = _obstacles(local, grow, kind == 1, keep & (kind < 2), by_height=True)
         own = _obstacles(local, grow, kind == 1, keep & (kind == 2), by_height=False)
         return part, fixed, own, self.tips.layer[own_rows][own.source - earlier]
