@@ -182,6 +182,17 @@ def test_the_baseline_beside_the_five_axis_stages_gives_the_same_job() -> None:
 
 
 @pytest.mark.slow
+def test_side_by_side_skeletons_give_the_same_job() -> None:
+    """With two workers the skeletons of the π's two bar ends (its fold reading) run at once, one in a
+    forked child: the components and the G-code are those of one worker."""
+    alone = sliced("pi_3mm")[0]
+    files = [ModelSource("pi_3mm.stl", stl_bytes(PARTS["pi_3mm"]()))]
+    beside = slice_model(files, SETTINGS, PROFILE, mode="five-axis", workers=2)
+    assert beside.report["components"] == alone.report["components"]
+    assert beside.gcode.text == alone.gcode.text
+
+
+@pytest.mark.slow
 def test_five_axis_stages_from_artifacts_give_the_same_gcode_and_report() -> None:
     """What the worker does: every stage on its own, from and to stored bytes."""
     mesh = PARTS["y_shape"]()

@@ -168,7 +168,7 @@ def _segment(job: Job, values: Mapping[str, Any], progress: Progress | None) -> 
     name = model.parts[0].name if model.parts else "the part"
     s = job.settings
     seg = segment_branches(
-        model.mesh, s.fiveaxis, tilt, model.cloud, name, job.profile.nozzle_body, s.support.bridge_max_mm
+        model.mesh, s.fiveaxis, tilt, model.cloud, name, job.profile.nozzle_body, s.support.bridge_max_mm, job.workers
     )
     if job.profile.table is not None:
         seg = seg.moved(table_offset(seg.tree, TableAC.from_profile(job.profile)))

@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -26,6 +27,7 @@ from pentaslice.fiveaxis.skeleton import l1_medial_skeleton, turn_planes
 from pentaslice.fiveaxis.slide import slide_back
 from pentaslice.fiveaxis.table_clearance import below_table, clear_of_table
 from pentaslice.fiveaxis.types import CutPlane
+from pentaslice.forked import Forked, can_fork
 from pentaslice.geometry.types import FloatArray, Mesh, PointCloud
 from pentaslice_contracts.errors import MeshError
 from pentaslice_contracts.profiles import NozzleBody
@@ -92,6 +94,27 @@ def _skeleton_planes(component: Component, settings: FiveAxisSettings, seed: int
     return placed
 
 
+def _skeleton_planes_of(components: list[Component], settings: FiveAxisSettings, workers: int) -> list[CutPlane]:
+    """``_skeleton_planes`` of every component, in order: up to ``workers`` at once, the others in forked
+    children (a skeleton takes 1-2 s of one core, and the components' skeletons do not depend on each other)."""
+    if workers <= 1 or len(components) <= 1 or not can_fork():
+        return [p for c in components for p in _skeleton_planes(c, settings, 0)]
+    found: list[CutPlane] = []
+    for first in range(0, len(components), workers):
+        batch = components[first : first + workers]
+        children = [Forked(functools.partial(_skeleton_planes, c, settings, 0)) for c in batch[1:]]
+        try:
+            here = _skeleton_planes(batch[0], settings, 0)
+        except BaseException:
+            for child in children:
+                child.cancel()
+            raise
+        found += here
+        for child in children:
+            found += child.result()
+    return found
+
+
 def segment_branches(
     mesh: Mesh,
     settings: FiveAxisSettings,
@@ -100,13 +123,15 @@ def segment_branches(
     name: str = "model",
     body: NozzleBody | None = None,
     bridge_max_mm: float = 0.0,
+    workers: int = 1,
 ) -> Segmentation:
     """Components of ``mesh`` (a closed solid in part coordinates on z = 0) for support-free printing.
 
     ``cloud``: the surface as given (a point-cloud input, cleaned and with outward normals); None
     samples the mesh. ``max_tilt_deg``: the largest build-direction tilt the table reaches;
     ``body``: the nozzle body, whose carriage must clear the table (None: not checked here);
-    ``bridge_max_mm``: flat spans held on two sides up to this long print as bridges. Raises
+    ``bridge_max_mm``: flat spans held on two sides up to this long print as bridges; ``workers``: processes
+    the components' skeletons may use (forked; the result does not depend on it). Raises
     MeshError when the cloud is unusable (see ``prepare_cloud``), the mesh is not closed, or the
     components would leave surface in the air.
     """
@@ -118,13 +143,15 @@ def segment_branches(
     assert normals is not None
     joints = concave_joints(points, normals, settings)
     clearance = settings.collision_clearance_mm
-    cut = _cut_at_joints(mesh, joints.planes, joints.seed_resolution_mm, settings, max_tilt_deg, body, bridge_max_mm)
+    cut = _cut_at_joints(
+        mesh, joints.planes, joints.seed_resolution_mm, settings, max_tilt_deg, body, bridge_max_mm, workers
+    )
     verdict = _Verdict.of(cut.tree, bridge_max_mm, body, clearance)
     if joints.fold_planes and verdict.fails:
         # The joints read as one plane per fold (a π's bar ends, each freed by its own fold) may print
         # where planes through several folds at once do not: keep the reading with fewer flaws.
         other = _cut_at_joints(
-            mesh, joints.fold_planes, joints.seed_resolution_mm, settings, max_tilt_deg, body, bridge_max_mm
+            mesh, joints.fold_planes, joints.seed_resolution_mm, settings, max_tilt_deg, body, bridge_max_mm, workers
         )
         other_verdict = _Verdict.of(other.tree, bridge_max_mm, body, clearance)
         if other_verdict.rank < verdict.rank:
@@ -154,6 +181,7 @@ def _cut_at_joints(
     max_tilt_deg: float,
     body: NozzleBody | None,
     bridge_max_mm: float,
+    workers: int,
 ) -> _Cut:
     """The components of ``mesh`` cut at ``joint_planes`` and then at its skeletons' turns."""
     warnings: list[str] = []
@@ -184,7 +212,7 @@ def _cut_at_joints(
     # no second look (their short skeletons would only add noise).
     cuts = [c.plane for c in tree.components if c.plane is not None]
     turning = [c for c in tree.components if _may_turn(c, cuts, settings, bridge_max_mm)]
-    found = [p for c in turning for p in _skeleton_planes(c, settings, 0)]
+    found = _skeleton_planes_of(turning, settings, workers)
     new = [p for p in found if not any(_same_plane(p, q) for q in planes)]
     turned = [_reachable(p, max_tilt_deg) for p in new]
     warnings.extend(_unreachable(p, max_tilt_deg) for p, r in zip(new, turned, strict=True) if r is None)
