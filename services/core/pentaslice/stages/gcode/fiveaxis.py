@@ -169,7 +169,7 @@ def table_program(toolpaths: Toolpaths, kinematics: TableAC, safe_lift_mm: float
     moves: dict[int, TableMove] = {}
     before = (0.0, 0.0)
     for n, pose in enumerate(poses):
-        safe_z = heights.get(n, bound)
+        safe_z = min(heights.get(n, bound), bound)
         if safe_z > volume.height_mm and (n > 0 or (pose.a_deg, pose.c_deg) != (0.0, 0.0)):
             raise MeshError(
                 f"turning the table safely needs the nozzle at Z = {safe_z:.1f} mm (clear of the part and the"

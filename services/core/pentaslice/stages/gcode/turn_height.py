@@ -48,7 +48,8 @@ class Turn:
 @dataclass(frozen=True)
 class _Obstacles:
     """Part-coordinate points ((k, 3) mm) standing for what turns with the table, with ``layer`` ((k,)
-    program position, -1 for the table) so that a turn takes only what is printed before it."""
+    program position of the first layer that prints there, -1 for the table) so that a turn takes only
+    what is printed before it."""
 
     points: FloatArray
     layer: IntArray
@@ -74,12 +75,11 @@ def turn_heights_mm(
     toolpaths: Toolpaths, kinematics: TableAC, body: NozzleBody, turns: Sequence[Turn], lift_mm: float
 ) -> list[float]:
     """The machine Z each of ``turns`` lifts the nozzle tip to: ``lift_mm`` clear of everything the body
-    passes over during the turn and the travel after it, and no higher than the sphere bound."""
-    bound = sphere_height_mm(toolpaths, kinematics, lift_mm)
+    passes over during the turn and the travel after it (the caller caps it at the sphere bound)."""
     if not turns:
         return []
     obstacles = _obstacles(toolpaths, kinematics)
-    return [min(bound, _turn_height(turn, obstacles, kinematics, body, lift_mm)) for turn in turns]
+    return [_turn_height(turn, obstacles, kinematics, body, lift_mm) for turn in turns]
 
 
 def _turn_height(turn: Turn, obstacles: _Obstacles, kinematics: TableAC, body: NozzleBody, lift_mm: float) -> float:
@@ -135,7 +135,8 @@ def _reach_mm(points: FloatArray, kinematics: TableAC) -> float:
 
 
 def _obstacles(toolpaths: Toolpaths, kinematics: TableAC) -> _Obstacles:
-    """Points along every extrusion (one per ``SAMPLE_MM`` voxel and layer) and the table's disc."""
+    """The centres of the ``SAMPLE_MM`` voxels the extrusions pass through, each with the first layer
+    that puts material in it, and the table's disc."""
     chunks, layers, half_width = [np.zeros((0, 3))], [np.zeros(0, dtype=np.int64)], 0.0
     for position, plan in enumerate(toolpaths.layers):
         for move in plan.moves:
@@ -145,14 +146,21 @@ def _obstacles(toolpaths: Toolpaths, kinematics: TableAC) -> _Obstacles:
                 layers.append(np.full(len(along), position, dtype=np.int64))
                 half_width = max(half_width, move.width_mm / 2.0)
     points, layer = np.concatenate(chunks), np.concatenate(layers)
-    # One point per voxel and layer: a turn takes a prefix of the layers, so voxels must not mix them.
-    keys = np.column_stack([np.floor(points / SAMPLE_MM).astype(np.int64), layer])
-    _, first = np.unique(keys, axis=0, return_index=True)
-    points, layer = points[first], layer[first]
+    cells = np.floor(points / SAMPLE_MM).astype(np.int64)
+    cells -= cells.min(axis=0, initial=0)
+    span = cells.max(axis=0, initial=0) + 1
+    keys = (cells[:, 0] * span[1] + cells[:, 1]) * span[2] + cells[:, 2]
+    unique, inverse = np.unique(keys, return_inverse=True)
+    first = np.full(len(unique), len(toolpaths.layers), dtype=np.int64)
+    np.minimum.at(first, inverse, layer)
+    # One point per voxel, the mean of its samples: a voxel counts for a turn once any layer before it fills it.
+    centres = np.zeros((len(unique), 3))
+    np.add.at(centres, inverse, points)
+    centres /= np.bincount(inverse, minlength=len(unique))[:, None]
     table = _table_disc(kinematics)
     return _Obstacles(
-        np.concatenate([points, table]),
-        np.concatenate([layer, np.full(len(table), -1, dtype=np.int64)]),
+        np.concatenate([centres, table]),
+        np.concatenate([first, np.full(len(table), -1, dtype=np.int64)]),
         SAMPLE_MM * math.sqrt(3.0) + half_width,
     )
 
