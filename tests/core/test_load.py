@@ -210,6 +210,10 @@ def test_a_point_cloud_becomes_the_closed_surface_through_its_samples() -> None:
     tm = trimesh.Trimesh(part.mesh.vertices, part.mesh.faces, process=False)
     assert tm.is_watertight and tm.volume == pytest.approx(6000.0, rel=0.03)
     assert np.allclose(tm.bounds, solid.bounds, atol=0.5)  # sharp edges come out slightly rounded
+    # Its neighbour queries on two threads find the same neighbours: the same surface.
+    threaded = load_parts([ModelSource("scan.xyz", data)], LoadSettings(), workers=2).parts[0]
+    assert np.array_equal(threaded.mesh.vertices, part.mesh.vertices)
+    assert np.array_equal(threaded.mesh.faces, part.mesh.faces)
 
 
 def test_too_large_for_the_build_volume_says_by_how_much() -> None:

@@ -67,7 +67,8 @@ class Stage:
 
 
 def _ingest(job: Job, values: Mapping[str, Any], progress: Progress | None) -> dict[str, Any]:
-    return {"parts": load_parts(values["sources"], job.settings.load, job.tol, job.settings.fiveaxis)}
+    s = job.settings
+    return {"parts": load_parts(values["sources"], s.load, job.tol, s.fiveaxis, job.workers)}
 
 
 def _orient(job: Job, values: Mapping[str, Any], progress: Progress | None) -> dict[str, Any]:

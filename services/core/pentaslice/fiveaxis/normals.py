@@ -102,8 +102,9 @@ def orient_normals(points: FloatArray, normals: FloatArray, neighbours: int) -> 
     return _aligned(graph, normals, guide)
 
 
-def prepare_cloud(cloud: PointCloud, settings: FiveAxisSettings, name: str) -> PreparedCloud:
-    """Clean ``cloud`` (read from the file ``name``) and give it consistent outward normals.
+def prepare_cloud(cloud: PointCloud, settings: FiveAxisSettings, name: str, workers: int = 1) -> PreparedCloud:
+    """Clean ``cloud`` (read from the file ``name``) and give it consistent outward normals; its
+    neighbour search runs on ``workers`` threads.
 
     Raises MeshError when it has fewer than ``settings.min_points`` points, holds several bodies,
     or has no consistent outward orientation (an open sheet, or points too noisy to orient).
@@ -123,7 +124,7 @@ def prepare_cloud(cloud: PointCloud, settings: FiveAxisSettings, name: str) -> P
             normals = normals / lengths[:, None]
     _check_count(name, len(points), settings.min_points)
     # One query serves both graphs: a few spare neighbours stand in for the outliers dropped.
-    first = knn(points, max(settings.outlier_neighbours, settings.normal_neighbours) + _SPARE_NEIGHBOURS)
+    first = knn(points, max(settings.outlier_neighbours, settings.normal_neighbours) + _SPARE_NEIGHBOURS, workers)
     keep = _outlier_mask(first, settings.outlier_neighbours, settings.outlier_std_ratio)
     graph = subset(first, keep, settings.normal_neighbours)
     body = _single_body(name, graph)

@@ -75,15 +75,16 @@ class OrientationCheck:
     failure: str | None
 
 
-def knn(points: FloatArray, neighbours: int) -> Neighbours:
-    """The ``neighbours``-nearest graph of (n, 3) float64 mm points (fewer when the cloud is smaller)."""
+def knn(points: FloatArray, neighbours: int, workers: int = 1) -> Neighbours:
+    """The ``neighbours``-nearest graph of (n, 3) float64 mm points (fewer when the cloud is smaller),
+    queried on ``workers`` threads."""
     points = np.ascontiguousarray(points, dtype=np.float64)
     count = max(2, min(neighbours + 1, len(points)))
     tree = cKDTree(points)
     # Queries in the tree's leaf order hit the cache far more often than in file order.
     order = tree.indices
     distances, indices = np.empty((len(points), count)), np.empty((len(points), count), dtype=np.int64)
-    distances[order], indices[order] = tree.query(points[order], count)
+    distances[order], indices[order] = tree.query(points[order], count, workers=workers)
     return Neighbours(points, distances, indices)
 
 

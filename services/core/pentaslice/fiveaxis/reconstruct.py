@@ -38,16 +38,16 @@ def cloud_grid_step_mm(points: FloatArray, spacing_mm: float) -> float:
     return max(size / GRID_CELLS, 1.5 * spacing_mm)
 
 
-def _denoised(tree: cKDTree, points: FloatArray, normals: FloatArray) -> FloatArray:
+def _denoised(tree: cKDTree, points: FloatArray, normals: FloatArray, workers: int) -> FloatArray:
     """Each sample moved along its normal onto the mean plane of its neighbours (scan noise averaged out)."""
-    _, index = tree.query(points, k=NEIGHBOURS)
+    _, index = tree.query(points, k=NEIGHBOURS, workers=workers)
     offset = np.einsum("ij,ij->i", points[index].mean(axis=1) - points, normals)
     out: FloatArray = points + offset[:, None] * normals
     return out
 
 
 def _signed_distance(
-    tree: cKDTree, anchors: FloatArray, normals: FloatArray, grid: FloatArray, step: float
+    tree: cKDTree, anchors: FloatArray, normals: FloatArray, grid: FloatArray, step: float, workers: int
 ) -> FloatArray:
     """Weighted mean distance of ``grid`` points to their nearest samples' tangent planes, > 0 inside.
 
@@ -55,7 +55,7 @@ def _signed_distance(
     nearest sample changes face, and marching cubes then leaves non-manifold seams. The price is
     that sharp convex edges come out rounded by a fraction of the grid step.
     """
-    distance, index = tree.query(grid, k=NEIGHBOURS)
+    distance, index = tree.query(grid, k=NEIGHBOURS, workers=workers)
     along = np.einsum("gkj,gkj->gk", anchors[index] - grid[:, None, :], normals[index])
     weight = np.exp(-((distance / (0.3 * step)) ** 2)) + 1e-12
     out: FloatArray = (weight * along).sum(axis=1) / weight.sum(axis=1)
@@ -114,10 +114,11 @@ def _off_band_sign(band: BoolArray, volume: FloatArray, fallback: Callable[[], B
     volume[off] = np.where(inside[off], step, -step)
 
 
-def surface_from_cloud(cloud: PointCloud, spacing_mm: float, name: str = "cloud") -> Mesh:
+def surface_from_cloud(cloud: PointCloud, spacing_mm: float, name: str = "cloud", workers: int = 1) -> Mesh:
     """A watertight mesh ((n, 3) mm vertices, outward winding) through ``cloud``'s samples.
 
-    ``cloud`` must carry outward normals (``prepare_cloud``); ``spacing_mm`` is its sample spacing.
+    ``cloud`` must carry outward normals (``prepare_cloud``); ``spacing_mm`` is its sample spacing;
+    ``workers``: threads of the neighbour queries.
     The distance is computed only near the samples; off that band only its sign, on a coarser grid.
     Raises MeshError when the samples enclose no volume.
     """
@@ -135,11 +136,11 @@ def surface_from_cloud(cloud: PointCloud, spacing_mm: float, name: str = "cloud"
     band = _narrow_band(points, low, step, shape)
     where = np.argwhere(band)
     tree = cKDTree(points)
-    anchors = _denoised(tree, points, normals)
+    anchors = _denoised(tree, points, normals, workers)
     volume = np.zeros(shape)
     for start in range(0, len(where), 1 << 18):  # bounded memory: k neighbours per grid point
         chunk = where[start : start + (1 << 18)]
-        volume[tuple(chunk.T)] = _signed_distance(tree, anchors, normals, low + step * chunk, step)
+        volume[tuple(chunk.T)] = _signed_distance(tree, anchors, normals, low + step * chunk, step, workers)
     _off_band_sign(band, volume, lambda: _coarse_inside(tree, points, normals, low, step, shape), step)
     # the grid's border is outside: the surface must close inside the grid
     for axis in range(3):

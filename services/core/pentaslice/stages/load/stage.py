@@ -29,17 +29,19 @@ def load_parts(
     settings: LoadSettings,
     tol: Tolerance = DEFAULT_TOLERANCE,
     cloud_settings: FiveAxisSettings | None = None,
+    workers: int = 1,
 ) -> LoadedParts:
     """Read and repair every source, each in its file's own orientation (not placed yet).
 
     ``sources`` is iterated once: an iterator that reads each file when asked holds only one
     file's bytes at a time. A point cloud (XYZ, PCD, a PLY without faces) is cleaned and given
-    outward normals by ``cloud_settings`` and becomes the closed surface through its samples.
+    outward normals by ``cloud_settings`` and becomes the closed surface through its samples (its
+    neighbour queries on ``workers`` threads).
     Raises InputError for files that cannot be read and MeshError for models that cannot be
     printed (no triangles, non-finite, zero volume, an unusable cloud).
     """
     clouds = cloud_settings or FiveAxisSettings()
-    parts = tuple(_load_part(source, settings, clouds, tol) for source in sources)
+    parts = tuple(_load_part(source, settings, clouds, tol, workers) for source in sources)
     if not parts:
         raise InputError("no input model given")
     return LoadedParts(parts)
@@ -58,7 +60,9 @@ def load_model(
     return place_parts(load_parts(sources, settings, tol).parts, settings.arrange_spacing_mm, profile)
 
 
-def _load_cloud(source: ModelSource, file_format: str, settings: LoadSettings, clouds: FiveAxisSettings) -> ModelPart:
+def _load_cloud(
+    source: ModelSource, file_format: str, settings: LoadSettings, clouds: FiveAxisSettings, workers: int
+) -> ModelPart:
     # imported here: scikit-image and the normal estimation are needed for point clouds only
     from pentaslice.fiveaxis.normals import prepare_cloud
     from pentaslice.fiveaxis.reconstruct import surface_from_cloud
@@ -66,17 +70,19 @@ def _load_cloud(source: ModelSource, file_format: str, settings: LoadSettings, c
     raw = read_point_cloud(source.name, source.data, file_format)
     scale = UNIT_TO_MM[settings.units] * settings.scale_ratio
     cloud = PointCloud(raw.cloud.points * scale, raw.cloud.normals)
-    prepared = prepare_cloud(cloud, clouds, source.name)
-    mesh = surface_from_cloud(prepared.cloud, prepared.spacing_mm, source.name)
+    prepared = prepare_cloud(cloud, clouds, source.name, workers)
+    mesh = surface_from_cloud(prepared.cloud, prepared.spacing_mm, source.name, workers)
     size = mesh.bounds[1] - mesh.bounds[0]
     _check_volume(source.name, size, float(np.prod(size)), DEFAULT_TOLERANCE)
     return ModelPart(source.name, mesh, MeshRepairs(), (*raw.warnings, *prepared.warnings), prepared.cloud)
 
 
-def _load_part(source: ModelSource, settings: LoadSettings, clouds: FiveAxisSettings, tol: Tolerance) -> ModelPart:
+def _load_part(
+    source: ModelSource, settings: LoadSettings, clouds: FiveAxisSettings, tol: Tolerance, workers: int
+) -> ModelPart:
     file_format = sniff_format(source.name, source.data[:SNIFF_BYTES])
     if file_format in ("xyz", "pcd") or (file_format == "ply" and ply_is_point_cloud(source.data)):
-        return _load_cloud(source, file_format, settings, clouds)
+        return _load_cloud(source, file_format, settings, clouds, workers)
     repaired = repair_mesh(
         source.name,
         read_mesh(source.name, source.data, file_format),
