@@ -9,6 +9,8 @@ Per model, each slicer with and without supports, interleaved (one round runs ev
 rotating from round to round):
   ours  `.venv/bin/pentaslice slice MODEL -o OUT --preset bench-supports --report R.json -q` (lines), the same
         with `--set support.style=tree`, and `--preset bench-baseline` without supports;
+  ours warm: the lines slice again, the same arguments, in one process that stays up between slices
+        (benchmarks/warm_runner.py), as the server's worker runs jobs: no interpreter start or imports;
   peers ../shared/bench/peers/run_peers.sh MODEL [--supports] with PEERS=<peer> and PEERS_OUT (G-code kept).
 The G-code of each variant is then measured the same way for every slicer (tests/printability.py): support
 filament (the ;TYPE: support roles), contact area and unsupported extrusion length. Prints a Markdown table
@@ -53,6 +55,8 @@ OURS_VARIANTS = {
     "ours-none": ["--preset", "bench-baseline"],
 }
 """our runs: name -> CLI arguments"""
+WARM = "ours-lines-warm"
+"""the lines slice run by warm_runner.py: timed only, its G-code is ours-lines' own"""
 ROWS = {"ours-lines": "Pentaslice lines", "ours-tree": "Pentaslice tree", "prusa": PEER_LABELS["prusa"],
         "cura": PEER_LABELS["cura"]}  # fmt: skip
 STRICT_PART_MM = 0.5
@@ -106,6 +110,40 @@ def run_ours(args: argparse.Namespace, variant: str, model: Path, out: Path) -> 
     return row
 
 
+class WarmRunner:
+    """benchmarks/warm_runner.py as a child that stays up: one slice per request, timed inside it."""
+
+    def __init__(self) -> None:
+        runner = Path(__file__).resolve().parent / "warm_runner.py"
+        self.proc = subprocess.Popen([sys.executable, str(runner)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     text=True)  # fmt: skip
+
+    def run(self, argv: list[str]) -> dict[str, Any]:
+        assert self.proc.stdin is not None and self.proc.stdout is not None
+        self.proc.stdin.write(json.dumps(argv) + "\n")
+        self.proc.stdin.flush()
+        line = self.proc.stdout.readline()
+        if not line:
+            return {"rc": 1, "error": f"warm_runner.py ended (exit {self.proc.poll()})"}
+        answer: dict[str, Any] = json.loads(line)
+        return answer
+
+    def close(self) -> None:
+        if self.proc.stdin is not None:
+            self.proc.stdin.close()
+        self.proc.wait(timeout=60)
+
+
+def run_warm(warm: WarmRunner, model: Path, out: Path) -> dict[str, Any]:
+    """The lines slice in the warm process; only its wall time counts (its G-code is ours-lines')."""
+    gcode, report = out / f"{WARM}.gcode", out / f"{WARM}.report.json"
+    argv = ["slice", str(model), "-o", str(gcode), *OURS_VARIANTS["ours-lines"], "--report", str(report), "-q"]
+    row = warm.run(argv)
+    if row.get("rc") != 0:
+        row["error"] = row.get("error") or row.get("stderr_tail") or f"exit {row.get('rc')}"
+    return row
+
+
 def run_peer(args: argparse.Namespace, peer: str, supports: bool, model: Path, out: Path) -> dict[str, Any]:
     """One run_peers.sh run of one peer; its JSON line (the peer's own wall time and filament) + the G-code."""
     cmd = ["env", f"PEERS={peer}", f"PEERS_OUT={out}", "bash", str(args.peers_dir / "run_peers.sh"), str(model)]
@@ -136,12 +174,15 @@ def variants(args: argparse.Namespace, peers: list[str]) -> list[tuple[str, str,
     if not args.no_ours:
         ours = [v for v in OURS_VARIANTS if not (args.no_tree and v == "ours-tree")]
         out += [(v, "ours", v != "ours-none") for v in ours]
+        out.append((WARM, "ours-warm", True))
     for peer in peers:
         out += [(f"{peer}-sup", peer, True), (f"{peer}-none", peer, False)]
     return out
 
 
-def bench_model(args: argparse.Namespace, model: Path, runs: list[tuple[str, str, bool]], work: Path) -> dict[str, Any]:
+def bench_model(
+    args: argparse.Namespace, model: Path, runs: list[tuple[str, str, bool]], work: Path, warm: WarmRunner | None
+) -> dict[str, Any]:
     """Every run of one model, ``args.runs`` rounds, then the G-code of the last good run of each measured."""
     tools = list(dict.fromkeys(tool for _, tool, _ in runs))
     rows: dict[str, list[dict[str, Any]]] = {key: [] for key, _, _ in runs}
@@ -154,6 +195,9 @@ def bench_model(args: argparse.Namespace, model: Path, runs: list[tuple[str, str
                 place.mkdir(parents=True, exist_ok=True)
                 if tool == "ours":
                     row = run_ours(args, key, model, place)
+                elif tool == "ours-warm":
+                    assert warm is not None
+                    row = run_warm(warm, model, place)
                 else:
                     row = run_peer(args, tool, supports, model, place)
                 rows[key].append(row)
@@ -162,6 +206,10 @@ def bench_model(args: argparse.Namespace, model: Path, runs: list[tuple[str, str
     # measured after the timed runs, so the measuring does not load the machine while slicers are timed
     result: dict[str, Any] = {}
     for key, got in rows.items():
+        if key == WARM:
+            timed = [r for r in got if not r.get("error")]
+            result[key] = {"runs": got, "ok": len(timed), "wall_s": spread([r["wall_s"] for r in timed])}
+            continue
         ok = [r for r in got if not r.get("error") and r.get("gcode")]
         result[key] = {"runs": got, "ok": len(ok), "wall_s": spread([r["wall_s"] for r in ok if r.get("wall_s")]),
                        "cpu_s": spread([r["cpu_s"] for r in ok if r.get("cpu_s")])}  # fmt: skip
@@ -238,10 +286,14 @@ def summarize(per_run: dict[str, Any]) -> dict[str, dict[str, Any]]:
             "unsupported_roles": m["printability"]["roles"],
             "worst_layers": m["printability"]["worst"][:3],
         }
+    warm = per_run.get(WARM)
+    if "ours-lines" in rows and warm and warm.get("ok"):
+        rows["ours-lines"]["warm_wall_s"] = _median(warm.get("wall_s"))
     prusa = rows.get("prusa", {})
     for values in rows.values():
-        for name in ("wall_s", "support_filament_mm", "contact_mm2", "contact_reach_mm2"):
-            mine, theirs = values.get(name), prusa.get(name)
+        for name in ("wall_s", "warm_wall_s", "support_filament_mm", "contact_mm2", "contact_reach_mm2"):
+            # PrusaSlicer has no warm mode: a warm slice of ours is set against its whole run
+            mine, theirs = values.get(name), prusa.get("wall_s" if name == "warm_wall_s" else name)
             values[f"{name}_vs_prusa"] = mine / theirs if mine is not None and theirs else None
     return rows
 
@@ -258,9 +310,10 @@ def _median_stages(runs: list[dict[str, Any]]) -> float | None:
 
 
 def table(summary: dict[str, dict[str, dict[str, Any]]]) -> str:
-    columns = ["model", "slicer", "wall s", "÷ Prusa", "cpu s", "stages s", "support filament mm", "÷ Prusa",
-               "support role mm", "contact mm²", "÷ Prusa", "contact ≤1 mm mm²", "÷ Prusa", "unsupported mm",
-               "without supports", "strict unsupported mm", "without"]  # fmt: skip
+    columns = ["model", "slicer", "wall s", "÷ Prusa", "warm s", "÷ Prusa", "cpu s", "stages s",
+               "support filament mm", "÷ Prusa", "support role mm", "contact mm²", "÷ Prusa",
+               "contact ≤1 mm mm²", "÷ Prusa", "unsupported mm", "without supports", "strict unsupported mm",
+               "without"]  # fmt: skip
     lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
     blank = " |" * (len(columns) - 3)
     for model, rows in summary.items():
@@ -273,6 +326,7 @@ def table(summary: dict[str, dict[str, dict[str, Any]]]) -> str:
                 fil += f" (report {v['support_filament_mm_report']:.0f})"
             lines.append(
                 f"| {model} | {ROWS[row]} | {number(v['wall_s'])} | {number(v['wall_s_vs_prusa'])} "
+                f"| {number(v.get('warm_wall_s'))} | {number(v.get('warm_wall_s_vs_prusa'))} "
                 f"| {number(v['cpu_s'])} | {number(v['stages_s'])} | {fil} "
                 f"| {number(v['support_filament_mm_vs_prusa'])} | {number(v['support_role_mm'], 0)} "
                 f"| {number(v['contact_mm2'], 0)} | {number(v['contact_mm2_vs_prusa'])} "
@@ -298,11 +352,14 @@ def main(argv: list[str] | None = None) -> int:
     per_model: dict[str, dict[str, Any]] = {}
     summary: dict[str, dict[str, dict[str, Any]]] = {}
     work = Path(tempfile.mkdtemp(prefix="pentaslice-bench-supports-")) if args.keep is None else args.keep
+    warm = WarmRunner() if any(tool == "ours-warm" for _, tool, _ in runs) else None
     try:
         for model in models:
-            per_model[model.stem] = bench_model(args, model, runs, work)
+            per_model[model.stem] = bench_model(args, model, runs, work, warm)
             summary[model.stem] = summarize(per_model[model.stem])
     finally:
+        if warm is not None:
+            warm.close()
         if args.keep is None:
             shutil.rmtree(work, ignore_errors=True)
     text = table(summary)
