@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from pentaslice.geometry.types import FloatArray, IntArray
+from pentaslice.kinematics.table_ac import TableAC
 from pentaslice.toolpaths import Extrusion, Toolpaths
 from pentaslice_contracts.profiles import NozzleBody, PrinterProfile
 
@@ -177,16 +178,8 @@ def _table_points(profile: PrinterProfile, spacing_mm: float) -> FloatArray:
     if profile.table is None:
         return np.zeros((0, 3))
     radius = profile.table.table_radius_mm
-    cx, cy = profile.table.c_axis_point_mm[:2]
     step = max(spacing_mm, radius * math.sqrt(math.pi / MAX_TABLE_POINTS))
-    ticks = np.arange(-radius, radius + step / 2, step)
-    gx, gy = np.meshgrid(ticks, ticks)
-    disc = np.column_stack([gx.ravel(), gy.ravel()])
-    disc = disc[np.hypot(disc[:, 0], disc[:, 1]) <= radius]
-    angles = np.linspace(0.0, 2.0 * np.pi, max(int(2.0 * np.pi * radius / step), 8), endpoint=False)
-    rim = radius * np.column_stack([np.cos(angles), np.sin(angles)])
-    flat = np.concatenate([disc, rim]) + np.array([cx, cy])
-    return np.column_stack([flat, np.zeros(len(flat))])
+    return TableAC.from_profile(profile).table_top_points(step)
 
 
 def _frame(axis: FloatArray) -> FloatArray:

@@ -206,6 +206,20 @@ class TableAC:
         """The feedrate written on table moves (degrees/s along the A-C move): the faster axis's top speed."""
         return max(self.max_speed_a_deg_s, self.max_speed_c_deg_s)
 
+    def table_top_points(self, step_mm: float) -> FloatArray:
+        """(k, 3) float64 mm, part coordinates: the table's top (part z = 0) on a square grid ``step_mm``
+        apart, and its rim at that spacing: what of the table a nozzle body can run into."""
+        radius = self.table_radius_mm
+        ticks = np.arange(-radius, radius + step_mm / 2, step_mm)
+        gx, gy = np.meshgrid(ticks, ticks)
+        disc = np.column_stack([gx.ravel(), gy.ravel()])
+        disc = disc[np.hypot(disc[:, 0], disc[:, 1]) <= radius]
+        angles = np.linspace(0.0, 2.0 * np.pi, max(int(2.0 * np.pi * radius / step_mm), 8), endpoint=False)
+        rim = radius * np.column_stack([np.cos(angles), np.sin(angles)])
+        flat = np.concatenate([disc, rim]) + np.asarray(self.c_axis_point[:2], dtype=np.float64)
+        out: FloatArray = np.column_stack([flat, np.zeros(len(flat))])
+        return out
+
     def rotation_time_s(self, a_from_deg: float, c_from_deg: float, a_to_deg: float, c_to_deg: float) -> float:
         """Seconds a table move takes at ``rotary_feed_deg_s``, each axis capped at its top speed.
 

@@ -29,7 +29,7 @@ TURN_STEP_MM = 0.5
 SAMPLE_MM = 1.0
 """Printed material is sampled along its paths at this spacing, then kept once per voxel of this size."""
 TABLE_STEP_MM = 2.0
-"""Spacing of the grid that stands for the table's disc (its rim is sampled as finely)."""
+"""Spacing of the grid and the rim points that stand for the table's top."""
 
 
 @dataclass(frozen=True)
@@ -135,8 +135,8 @@ def _reach_mm(points: FloatArray, kinematics: TableAC) -> float:
 
 
 def _obstacles(toolpaths: Toolpaths, kinematics: TableAC) -> _Obstacles:
-    """The centres of the ``SAMPLE_MM`` voxels the extrusions pass through, each with the first layer
-    that puts material in it, and the table's disc."""
+    """One point (the mean of its samples) per ``SAMPLE_MM`` voxel the extrusions pass through, each
+    with the first layer that puts material in it, and the table's top."""
     chunks, layers, half_width = [np.zeros((0, 3))], [np.zeros(0, dtype=np.int64)], 0.0
     for position, plan in enumerate(toolpaths.layers):
         for move in plan.moves:
@@ -157,7 +157,7 @@ def _obstacles(toolpaths: Toolpaths, kinematics: TableAC) -> _Obstacles:
     centres = np.zeros((len(unique), 3))
     np.add.at(centres, inverse, points)
     centres /= np.bincount(inverse, minlength=len(unique))[:, None]
-    table = _table_disc(kinematics)
+    table = kinematics.table_top_points(TABLE_STEP_MM)
     return _Obstacles(
         np.concatenate([centres, table]),
         np.concatenate([first, np.full(len(table), -1, dtype=np.int64)]),
@@ -177,20 +177,6 @@ def _along(points: FloatArray, spacing_mm: float) -> FloatArray:
         [points[segment] + (step / pieces[segment])[:, None] * delta[segment], points[-1:]]
     )
     return out
-
-
-def _table_disc(kinematics: TableAC) -> FloatArray:
-    """(k, 3) mm, part coordinates: the table's top (part z = 0) on a square grid, and its rim."""
-    radius = kinematics.table_radius_mm
-    cx, cy = kinematics.c_axis_point[:2]
-    ticks = np.arange(-radius, radius + TABLE_STEP_MM / 2, TABLE_STEP_MM)
-    gx, gy = np.meshgrid(ticks, ticks)
-    disc = np.column_stack([gx.ravel(), gy.ravel()])
-    disc = disc[np.hypot(disc[:, 0], disc[:, 1]) <= radius]
-    angles = np.linspace(0.0, 2.0 * np.pi, max(int(2.0 * np.pi * radius / SAMPLE_MM), 8), endpoint=False)
-    rim = radius * np.column_stack([np.cos(angles), np.sin(angles)])
-    flat = np.concatenate([disc, rim]) + np.array([cx, cy])
-    return np.column_stack([flat, np.zeros(len(flat))])
 
 
 def _program_points(toolpaths: Toolpaths) -> FloatArray:
