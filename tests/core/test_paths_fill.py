@@ -288,3 +288,28 @@ def test_skin_and_infill_are_one_nearest_first_tour() -> None:
                 roles.append(move.role)
         assert roles == [Role.INNER_WALL, Role.OUTER_WALL, Role.SKIN, Role.INFILL, Role.SKIN]
         assert travel < 20.0  # 25 mm when each band and the infill are visited group by group
+
+
+def _distance_to_layer(points: np.ndarray, layer: LayerPlan) -> np.ndarray:
+    """(n,) distance from each point to the nearest extrusion centreline of ``layer``."""
+    lines = shapely.union_all([shapely.linestrings(m.points[:, :2]) for m in extrusions(layer)])
+    return np.asarray(shapely.distance(shapely.points(points), lines))
+
+
+@pytest.mark.parametrize("held_up", [0, 1])
+def test_skin_edges_over_sparse_infill_land_on_a_traced_line(held_up: int) -> None:
+    """A stepped roof, 1 mm in per layer: each layer's top skin reaches 1 mm past the skin under it,
+    over sparse infill. With ``skin_edge_support_layers`` the layer below traces that edge, and every skin
+    line's end lands on a line of it; without, ends lie over the infill's open cells, beyond the 1.5 widths
+    the support-free check allows."""
+    areas = [square(12)] * 8 + [square(12 - 1.0 * k) for k in range(1, 9)]
+    tp = plan(stack(areas), top_layers=3, bottom_layers=3, skin_anchor_mm=0.4, skin_edge_support_layers=held_up)
+    worst = 0.0
+    for below, layer in zip(tp.layers[8:13], tp.layers[9:14], strict=True):
+        ends = np.array([p for m in extrusions(layer, Role.SKIN) for p in (m.points[0, :2], m.points[-1, :2])])
+        turns = np.array([p for m in extrusions(layer, Role.SKIN) for p in m.points[1:-1, :2]])
+        worst = max(worst, float(_distance_to_layer(np.vstack([ends, turns]), below).max()))
+    if held_up:
+        assert worst <= 0.6 * W
+    else:
+        assert worst > 1.5 * W  # the support-free check's hanging reach

@@ -82,6 +82,14 @@ class PathSettings(_Group):
         description="How far top and bottom skins reach into the sparse infill beside them, to anchor their"
         " edges and thicken shells on slopes (PrusaSlicer: 3 mm, Cura: about a wall thickness).",
     )
+    skin_edge_support_layers: int = Field(
+        0,
+        ge=0,
+        le=10,
+        description="Infill layers under a skin's edge that trace it, so the ends of skin lines reaching past"
+        " the skin below (on a sloped top) land on a line rather than on an open infill cell (Cura's Skin Edge"
+        " Support Layers). 0: off.",
+    )
     skin_angle_deg: float = Field(45.0, ge=-180.0, le=180.0, description="Direction of solid skin lines.")
     infill_pattern: InfillPattern = Field("rectilinear", description="Sparse infill pattern.")
     infill_density_ratio: float = Field(0.2, ge=0.0, le=1.0, description="Sparse infill density, 0..1.")
@@ -257,9 +265,7 @@ class SupportSettings(_Group):
         description="Lines and grid styles: print a loop round every support region, so the part's edges over"
         " the support rest on it.",
     )
-    interface_layers: int = Field(
-        2, ge=0, le=20, description="Dense layers at the top of the support, under the part."
-    )
+    interface_layers: int = Field(2, ge=0, le=20, description="Dense layers at the top of the support, under the part.")
     interface_spacing_mm: float = Field(
         0.6, ge=0.2, le=10.0, description="Distance between lines of the interface layers."
     )

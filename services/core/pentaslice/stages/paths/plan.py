@@ -20,6 +20,7 @@ from pentaslice.stages.paths.moves import LayerFrame, layer_moves, outline_edges
 from pentaslice.stages.paths.ordering import Piece, order_pieces
 from pentaslice.stages.paths.seams import held_seams
 from pentaslice.stages.paths.sections import area_section, inset, parts, rings
+from pentaslice.stages.paths.skin_edges import skin_above, skin_edge_lines
 from pentaslice.stages.paths.skins import SparseMask, sparse_masks
 from pentaslice.stages.paths.spacing import line_spacing_mm
 from pentaslice.stages.paths.spans import straight_spans
@@ -43,9 +44,15 @@ def _by_island(count: int, owned: list[Owned], role: Role, closed: bool, width: 
 
 
 def _fill_pieces(
-    islands: list[IslandPlan], layer_index: int, width: float, spacing: float, s: PathSettings
+    islands: list[IslandPlan],
+    layer_index: int,
+    width: float,
+    spacing: float,
+    s: PathSettings,
+    skins_above: list[mf.CrossSection],
 ) -> tuple[list[list[Piece]], list[list[Piece]]]:
-    """Skin and infill pieces per island; every island of the layer is hatched in one pass."""
+    """Skin and infill pieces per island; every island of the layer is hatched in one pass. The edges
+    of ``skins_above`` (the skin of the layers above) that run over sparse infill are traced as infill."""
     count = len(islands)
     skin = skin_lines([i.solid for i in islands], layer_index, spacing, s.skin_angle_deg, s.min_feature_mm)
     lines, loops = infill_lines(
@@ -58,6 +65,8 @@ def _fill_pieces(
         s.infill_angle_deg,
         s.min_feature_mm,
     )
+    if skins_above:
+        lines = lines + skin_edge_lines(skins_above, [i.sparse for i in islands], width, max(width, s.min_feature_mm))
     infill = _by_island(count, lines, Role.INFILL, False, width)
     for n, extra in enumerate(_by_island(count, loops, Role.INFILL, True, width)):
         infill[n].extend(extra)
@@ -248,8 +257,10 @@ def _layer_pieces(
     simplify_mm: float,
     below: _Under | None,
     on_bed: bool,
+    above: Sequence[tuple[mf.CrossSection, SparseMask]] = (),
 ) -> _LayerPieces:
-    """Layer ``n``'s walls, skins, infill and support (see ``plan_paths``)."""
+    """Layer ``n``'s walls, skins, infill and support (see ``plan_paths``); ``above``: the sections and
+    sparse masks of the layers whose skin edges this layer holds up (``skin_edge_support_layers``)."""
     width = _width(n, on_bed, s)
     spacing = line_spacing_mm(width, layer.height_mm)
     islands = [plan_island(part, mask, width, spacing, s) for part in parts(section)]
@@ -258,7 +269,8 @@ def _layer_pieces(
         hold = layer_hold(below.coarse[n], below.coarse[n - 1], lambda: below.support_under(n), width) if n else None
         if hold is not None:
             islands = held_seams(straight_spans(islands, hold), hold)
-    skin, infill = _fill_pieces(islands, layer.index, width, spacing, s)
+    skins_above = [skin_above(a, m, s.wall_count, spacing, s.skin_anchor_mm) for a, m in above]
+    skin, infill = _fill_pieces(islands, layer.index, width, spacing, s, [k for k in skins_above if not k.is_empty()])
     held = plan_support(layer, width, s, support, simplify_mm)
     return _LayerPieces(
         tuple(_Walled(i.outline, i.wall_levels, i.gap_fill) for i in islands),
@@ -327,8 +339,13 @@ def plan_paths(
     below = _Under(stack, coarse, support) if bridges else None
     layers = stack.layers
 
+    held_up = settings.skin_edge_support_layers
+
     def pieces_of(n: int) -> _LayerPieces:
-        return _layer_pieces(n, layers[n], sections[n], masks[n], settings, support, tol.simplify_mm, below, on_bed)
+        above = [(sections[k], masks[k]) for k in range(n + 1, min(n + 1 + held_up, len(layers)))]
+        return _layer_pieces(
+            n, layers[n], sections[n], masks[n], settings, support, tol.simplify_mm, below, on_bed, above
+        )
 
     tally = ThinTally()
     plans: list[LayerPlan] = []
