@@ -19,6 +19,7 @@ import manifold3d as mf
 import numpy as np
 import shapely
 
+from pentaslice.geometry.types import FloatArray
 from pentaslice.stages.paths.infill import Owned
 from pentaslice.stages.paths.island import split_solid
 from pentaslice.stages.paths.sections import inset, rings, to_shapely
@@ -26,6 +27,12 @@ from pentaslice.stages.paths.skins import SparseMask
 
 EDGE_INSET_WIDTHS = 0.5
 """The traced line runs this many line widths inside the skin above: under the skin lines' last bead."""
+REACH_WIDTHS = 1.5
+"""How far past the clipped stretch a traced line's ends are carried on, to the region's edge."""
+STRAIGHTEN_WIDTHS = 1.0
+"""The traced edge is straightened (Douglas-Peucker) to within this many line widths: a scanned part's
+mask edge ripples, and a rippled line over open infill cells is held only where it crosses a line
+below, while a straight one spans from crossing to crossing like a bridge."""
 
 
 def skin_above(
@@ -58,8 +65,31 @@ def skin_edge_lines(
         if room.is_empty():
             continue
         inside = shapely.intersection(lines, to_shapely(room))
+        whole = to_shapely(region)
         for part in shapely.get_parts(shapely.line_merge(inside) if not inside.is_empty else inside):
             if part.geom_type != "LineString" or part.length < min_length_mm:
                 continue
-            out.append((n, np.asarray(part.coords, dtype=np.float64)[:, :2]))
+            straight = shapely.simplify(part, STRAIGHTEN_WIDTHS * width)
+            out.append((n, _reaching(np.asarray(straight.coords, dtype=np.float64)[:, :2], whole, width)))
     return out
+
+
+def _reaching(line: FloatArray, region: shapely.MultiPolygon, width: float) -> FloatArray:
+    """``line`` with both ends carried on straight to the edge of ``region`` (at most
+    ``REACH_WIDTHS`` widths): a line that stops where the wall or the layer's skin begins is held
+    there, as infill is, instead of ending over an open cell of the infill below."""
+    reach = REACH_WIDTHS * width
+    head = line[0] + reach * _unit(line[0] - line[1])
+    tail = line[-1] + reach * _unit(line[-1] - line[-2])
+    longer = shapely.intersection(shapely.linestrings(np.vstack([head, line, tail])), region)
+    pieces = [p for p in shapely.get_parts(shapely.line_merge(longer)) if p.geom_type == "LineString"]
+    if not pieces:
+        return line
+    mid = shapely.Point(line[len(line) // 2])
+    best = min(pieces, key=lambda p: p.distance(mid))
+    return np.asarray(best.coords, dtype=np.float64)[:, :2]
+
+
+def _unit(v: FloatArray) -> FloatArray:
+    n = float(np.hypot(v[0], v[1]))
+    return v / n if n > 0 else v
