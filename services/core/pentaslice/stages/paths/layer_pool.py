@@ -12,6 +12,7 @@ worker keeps ``workers=1``: its pool already runs one job per core.
 from __future__ import annotations
 
 import multiprocessing
+import time
 from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
 
@@ -21,6 +22,11 @@ MIN_LAYERS_PER_WORKER = 16
 """Fewer layers than this per worker do not pay for forking and pickling the results back."""
 CHUNK = 4
 """Layers a child works out per round trip: enough to amortise the pipe, few enough to keep every child busy."""
+PROBE_LAYERS = 8
+"""Layers worked out here first, timed, to tell whether the rest is worth forking for."""
+FORK_WORTH_S = 0.1
+"""Forking and pickling the results back cost a few tens of milliseconds: when the layers left would take
+less than this in one process (a small part, thin layers), they are worked out here."""
 
 _task: Callable[[int], Any] | None = None
 """The job of the current pool, set before forking so the children inherit it (closures do not pickle)."""
@@ -34,16 +40,30 @@ def _run(n: int) -> Any:
 def in_order(task: Callable[[int], T], count: int, workers: int) -> Iterator[T]:
     """``task(0) .. task(count - 1)`` in that order, worked out by up to ``workers`` processes.
 
-    One process (in this one, lazily) when ``workers`` is 1, when there are too few layers, or
-    where fork is not available. An exception in a child is raised here, as it would be in sequence.
+    One process (in this one, lazily) when ``workers`` is 1, when there are too few layers, when the
+    first ``PROBE_LAYERS`` say the rest would take less than ``FORK_WORTH_S`` here, or where fork is not
+    available. An exception in a child is raised here, as it would be in sequence.
     """
     workers = min(workers, count // MIN_LAYERS_PER_WORKER)
     if workers <= 1 or "fork" not in multiprocessing.get_all_start_methods():
         return (task(n) for n in range(count))
-    return _pooled(task, count, workers)
+    return _probed(task, count, workers)
 
 
-def _pooled(task: Callable[[int], T], count: int, workers: int) -> Iterator[T]:
+def _probed(task: Callable[[int], T], count: int, workers: int) -> Iterator[T]:
+    spent = 0.0
+    for n in range(PROBE_LAYERS):
+        started = time.perf_counter()
+        done = task(n)
+        spent += time.perf_counter() - started  # the task alone: the caller's work between yields is not counted
+        yield done
+    if spent / PROBE_LAYERS * (count - PROBE_LAYERS) < FORK_WORTH_S:
+        yield from (task(n) for n in range(PROBE_LAYERS, count))
+    else:
+        yield from _pooled(task, PROBE_LAYERS, count, workers)
+
+
+def _pooled(task: Callable[[int], T], start: int, count: int, workers: int) -> Iterator[T]:
     global _task
     if _task is not None:
         raise RuntimeError("in_order is not re-entrant: a pool is already running in this process")
@@ -51,7 +71,7 @@ def _pooled(task: Callable[[int], T], count: int, workers: int) -> Iterator[T]:
     try:
         pool = multiprocessing.get_context("fork").Pool(workers)
         try:
-            yield from pool.imap(_run, range(count), chunksize=CHUNK)
+            yield from pool.imap(_run, range(start, count), chunksize=CHUNK)
         finally:
             pool.terminate()
             pool.join()
