@@ -313,3 +313,13 @@ def test_skin_edges_over_sparse_infill_land_on_a_traced_line(held_up: int) -> No
         assert worst <= 0.6 * W
     else:
         assert worst > 1.5 * W  # the support-free check's hanging reach
+
+
+def test_sloped_walls_alone_get_no_traced_skin_edge() -> None:
+    """A tapering block (0.1 mm in per layer, its top far above): the only uncovered band of a layer is
+    under its walls, so no skin edge runs over the infill and nothing is traced."""
+    areas = [square(12 - 0.1 * k) for k in range(30)]
+    kw: dict[str, Any] = {"top_layers": 3, "bottom_layers": 3, "skin_anchor_mm": 2.0}
+    plain, held = plan(stack(areas), **kw), plan(stack(areas), skin_edge_support_layers=1, **kw)
+    for a, b in zip(plain.layers[5:24], held.layers[5:24], strict=True):
+        assert extrusions(a, Role.INFILL) and len(extrusions(b, Role.INFILL)) == len(extrusions(a, Role.INFILL))

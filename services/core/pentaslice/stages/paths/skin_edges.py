@@ -8,9 +8,10 @@ infill layers below, gives the line ends something to land on; the traced line i
 straight-ish run across the infill below it, anchored where it crosses the infill's lines.
 
 The skin region of a layer above is rebuilt from its section and its sparse mask, as ``plan_island``
-does, with the fill region taken as the section less its walls' thickness: the edge that matters
-lies inside the part, well away from the walls, and the traced line is clipped to this layer's own
-sparse regions anyway.
+does, with the fill region taken as the section less its walls' thickness (the whole section would
+make a skin of the wall band on every sloped layer, and its anchor an edge all round): the edge that
+matters lies inside the part, away from the walls, and the traced line is clipped to this layer's
+own sparse regions anyway.
 """
 
 from __future__ import annotations
@@ -60,13 +61,21 @@ def skin_edge_lines(
         return []
     lines = shapely.multilinestrings([shapely.linearrings(r) for r in edges])
     out: list[Owned] = []
+    x0, y0, x1, y1 = shapely.bounds(lines).tolist()
     for n, region in enumerate(sparse):
+        if region.is_empty():
+            continue
+        rx0, ry0, rx1, ry1 = region.bounds()
+        if rx0 > x1 or rx1 < x0 or ry0 > y1 or ry1 < y0:
+            continue  # most islands of a layer lie nowhere near the skin above
         room = inset(region, -width)
         if room.is_empty():
             continue
         inside = shapely.intersection(lines, to_shapely(room))
+        if inside.is_empty:
+            continue
         whole = to_shapely(region)
-        for part in shapely.get_parts(shapely.line_merge(inside) if not inside.is_empty else inside):
+        for part in shapely.get_parts(shapely.line_merge(inside)):
             if part.geom_type != "LineString" or part.length < min_length_mm:
                 continue
             straight = shapely.simplify(part, STRAIGHTEN_WIDTHS * width)
