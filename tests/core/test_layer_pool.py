@@ -10,8 +10,7 @@ import pytest
 
 from pentaslice.model import ModelSource
 from pentaslice.pipeline import slice_to_layers
-from pentaslice.stages.paths import plan_paths
-from pentaslice.stages.paths import layer_pool
+from pentaslice.stages.paths import layer_pool, plan_paths
 from pentaslice.stages.paths.layer_pool import in_order
 from pentaslice_contracts import MeshError, Settings, apply_overrides, load_profile, preset
 
