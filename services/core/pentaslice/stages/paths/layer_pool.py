@@ -24,9 +24,11 @@ CHUNK = 4
 """Layers a child works out per round trip: enough to amortise the pipe, few enough to keep every child busy."""
 PROBE_LAYERS = 8
 """Layers worked out here first, timed, to tell whether the rest is worth forking for."""
-FORK_WORTH_S = 0.1
-"""Forking and pickling the results back cost a few tens of milliseconds: when the layers left would take
-less than this in one process (a small part, thin layers), they are worked out here."""
+FORK_WORTH_S = 0.15
+"""When the layers left would take less than this in one process (a small part, thin layers), they are
+worked out here. Measured warm on two cores: forking saved about half of the layers' time less 75 ms
+(starting and stopping the pool, pickling the results back, three processes on two cores), so it
+pays from about 0.15 s (pi_3mm's 0.09 s lost 30 ms forked, arc's 0.33 s gained 90 ms)."""
 
 _task: Callable[[int], Any] | None = None
 """The job of the current pool, set before forking so the children inherit it (closures do not pickle)."""
