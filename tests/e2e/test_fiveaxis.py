@@ -28,9 +28,13 @@ from pentaslice_contracts import MeshError, Settings, apply_overrides, load_prof
 MODELS = Path(__file__).resolve().parents[2].parent / "shared" / "models"
 PROFILE = load_profile("five-axis-ac")
 SETTINGS = apply_overrides(Settings(), preset("five-axis-paper"))
+MAX_HANGING_MM = 1.0
+"""Extrusion the checker finds with nothing under it, on a mesh: single points at component joints,
+where the child's first layer crosses a gap in the parent's infill. (Without skin edge support, the
+Y's tilted branch ends left 16 mm of skin line ends over open infill cells.)"""
 MAX_HANGING_RATIO = 5e-4
-"""Extrusion the checker finds with nothing under it, as a share of all: a few mm of 50-100 m, single
-points at component joints where the child's first layer crosses a gap in the parent's infill."""
+"""The same for a scanned cloud, as a share of all extrusion: a few mm of 50-100 m, where the noisy
+sections leave small notches in the layer under a skin."""
 
 
 def _shared(name: str) -> Mesh:
@@ -73,7 +77,7 @@ def test_branching_parts_print_support_free(name: str) -> None:
     assert check.components == len(report["components"]) and check.rotations_only_between_components
     assert check.support_mm == 0.0 and report["support_filament_mm"] == 0.0
     assert check.outer_wall_overhang_mm <= 0.01 * check.outer_wall_mm, check.summary()
-    assert check.hanging_mm <= MAX_HANGING_RATIO * check.path_mm, check.summary()
+    assert check.hanging_mm <= MAX_HANGING_MM, check.summary()
     extruding = sum(any(isinstance(m, Extrusion) for m in plan.moves) for plan in result.toolpaths.layers)
     assert report["collisions"]["count"] == 0 and report["collisions"]["checked_layers"] >= extruding - 1
     for component in report["components"][1:]:
@@ -167,7 +171,7 @@ def test_the_pi_s_bar_ends_are_cut_at_their_own_folds_and_its_span_is_bridged() 
         assert end["parent"] == 0 and end["cut"] == "concave"
         assert 35.0 <= abs(end["a_deg"]) <= 39.0, end  # the carriage's limit at 10 mm: 38.9 degrees
         assert np.sign(end["build_direction"][0]) == side
-    assert check.bridged_mm > 0.0 and check.hanging_mm <= MAX_HANGING_RATIO * check.path_mm, check.summary()
+    assert check.bridged_mm > 0.0 and check.hanging_mm <= MAX_HANGING_MM, check.summary()
 
 
 @pytest.mark.slow
