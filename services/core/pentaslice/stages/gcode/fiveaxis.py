@@ -159,15 +159,15 @@ def table_program(toolpaths: Toolpaths, kinematics: TableAC, safe_lift_mm: float
         ]
         leave, arrive = _last_point(layers), _first_point(run)
         if n > 0 and leave is not None and arrive is not None:
-            before = (poses[n - 1].a_deg, poses[n - 1].c_deg)
-            turns[n] = Turn(before, (pose.a_deg, pose.c_deg), leave, arrive, pose.first_layer)
+            came_from = (poses[n - 1].a_deg, poses[n - 1].c_deg)
+            turns[n] = Turn(came_from, (pose.a_deg, pose.c_deg), leave, arrive, pose.first_layer)
         layers.extend(run)
     bound = sphere_height_mm(toolpaths, kinematics, safe_lift_mm)
     heights = dict(
         zip(turns, turn_heights_mm(toolpaths, kinematics, body, list(turns.values()), safe_lift_mm), strict=True)
     )
     moves: dict[int, TableMove] = {}
-    before = (0.0, 0.0)
+    angles = (0.0, 0.0)  # the table's A and C before the pose: homed before the first
     for n, pose in enumerate(poses):
         safe_z = min(heights.get(n, bound), bound)
         if safe_z > volume.height_mm and (n > 0 or (pose.a_deg, pose.c_deg) != (0.0, 0.0)):
@@ -176,9 +176,9 @@ def table_program(toolpaths: Toolpaths, kinematics: TableAC, safe_lift_mm: float
                 f" {kinematics.table_radius_mm:g} mm table), the machine reaches {volume.height_mm:g} mm; use a smaller"
                 " part or a smaller fiveaxis.safe_lift_mm"
             )
-        time_s = kinematics.rotation_time_s(*before, pose.a_deg, pose.c_deg)
+        time_s = kinematics.rotation_time_s(*angles, pose.a_deg, pose.c_deg)
         moves[pose.first_layer] = TableMove(pose.first_layer, pose.component, pose.a_deg, pose.c_deg, safe_z, time_s)
-        before = (pose.a_deg, pose.c_deg)
+        angles = (pose.a_deg, pose.c_deg)
     highest = max((moves[p.first_layer].safe_z_mm for p in poses[1:]), default=bound)
     return TableProgram(tuple(layers), moves, poses, highest, volume)
 
