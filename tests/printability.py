@@ -6,8 +6,9 @@ Test helper (imported by tests as ``printability``: pytest puts ``tests/`` on sy
 
 - ``check_printability``: no extrusion hangs in the air. Each extruding segment of a layer is sampled
   every ``sample_mm``; a sample is supported when it lies within ``max_distance_mm`` of the footprint
-  (segments buffered by half the line width) of the layers just below it, or of the bed for the first
-  layer. Straight bridges anchored on both ends, up to ``bridge_max_mm`` long, are allowed.
+  (segments buffered by half the line width) of the layers just below it, or of the bed for the layers
+  it lies under within a layer and the support Z gap (the first two, at 0.2 mm). Straight bridges
+  anchored on both ends, up to ``bridge_max_mm`` long, are allowed.
 - ``contact_area``: area where the top of the support touches the part above it (removability).
 - ``role_filament_mm``: filament per ``;TYPE:`` role (support filament straight from the G-code).
 
@@ -350,7 +351,8 @@ def check_printability(
     ``max_distance_mm`` (a line-spacing-scale figure: 1.5 mm lets a layer rest on 2.5 mm-spaced support
     lines). The material below is the footprint (segments buffered by ``width_mm`` / 2) of the layers whose
     height lies in [z - layer height - ``z_gap_mm`` - ``z_tolerance_mm``, z) - support stops ``z_gap_mm``
-    under the part - and the bed for the lowest layer. ``layer_height_mm`` defaults to the most common Z step.
+    under the part - and the bed for the layers whose window reaches it (the lowest two at 0.2 mm).
+    ``layer_height_mm`` defaults to the most common Z step.
     ``part_distance_mm``, when given, replaces ``max_distance_mm`` for material that is part (not a support
     role): a stricter figure there tells a gentle overhang the part itself holds from one hanging off it.
 
@@ -372,7 +374,10 @@ def check_printability(
         return Printability(0, 0, 0.0, 0.0, 0.0, 0, height, {}, (), 0, settings)
     zs = np.array([layer.z_mm for layer in layers])
     first, last = _windows(zs, height + z_gap_mm + z_tolerance_mm)
-    on_bed = zs <= zs[0] + _SAME_Z_MM
+    # The bed is material under every layer whose window reaches down to it, as support z_gap under a
+    # layer holds it: the second layer's beads over bare bed have the bed 0.2 mm under them.
+    bed_z = zs[0] - height
+    on_bed = (zs <= zs[0] + _SAME_Z_MM) | (zs - (height + z_gap_mm + z_tolerance_mm) <= bed_z + _SAME_Z_MM)
     samples = [_sample(layer, sample_mm) for layer in layers]
     every = np.concatenate([layer.start for layer in layers] + [layer.end for layer in layers])
     far = max(max_distance_mm, part_mm) + width_mm

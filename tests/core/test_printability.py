@@ -158,7 +158,7 @@ def test_the_fast_cell_test_agrees_with_brute_force() -> None:
     result = check_printability(moves, bridge_max_mm=0.0)
     printed = printed_layers(moves)
     expected = 0
-    for k in range(1, 6):
+    for k in range(2, 6):  # the first two layers rest on the bed
         # the samples check_printability takes: both ends and at most 0.5 mm apart
         a, b = printed[k].start, printed[k].end
         pieces = np.maximum(1, np.ceil(np.hypot(*(b - a).T) / 0.5)).astype(int)
@@ -184,8 +184,9 @@ def _distance(points: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
 
 
 def test_part_distance_is_stricter_over_the_part_only() -> None:
-    """A 1 mm step per layer: fine at the default 1.5 mm, in the air at 0.5 mm; support lines keep 1.5 mm."""
-    steps = gcode([(z(k), block(0, 0, 10 + k, 10)) for k in range(4)])
+    """A 1 mm step per layer: fine at the default 1.5 mm, in the air at 0.5 mm (from the third layer: the
+    second rests on the bed); support lines keep 1.5 mm."""
+    steps = gcode([(z(k), block(0, 0, 10 + k, 10)) for k in range(5)])
     assert check_printability(steps).ok
     strict = check_printability(steps, part_distance_mm=0.5)
     assert not strict.ok and strict.problem_layers == 3
@@ -230,3 +231,15 @@ def test_support_filament_and_layer_height() -> None:
 
 def _length(points: Sequence[Point]) -> float:
     return sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in itertools.pairwise(points))
+
+
+def test_the_second_layer_rests_on_the_bed_as_on_support_a_z_gap_below() -> None:
+    """A ledge from the second layer on: the bed is 0.2 mm under it, as the support's top is under a part
+    layer z_gap above it; a ledge from the third layer on hangs."""
+    for start, ok in ((1, True), (2, False)):
+        tower = [(z(k), block(0, 0, 10, 10)) for k in range(start)]
+        ledge = [(z(k), block(0, 0, 20, 10)) for k in range(start, start + 3)]
+        result = check_printability(gcode(tower + ledge))
+        assert result.ok == ok, result.summary()
+        if not ok:
+            assert result.worst[0].index == 2

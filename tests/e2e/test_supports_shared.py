@@ -24,10 +24,6 @@ PRUSA_SUPPORT_FILAMENT_MM = {
     "bridge_small": 14428.0 - 4583.0,
     "topopt_bracket": 53040.0 - 28794.0,
 }
-UNSUPPORTED_SLACK_MM = 1.0
-"""topopt_bracket's base slopes up from the bed by 0.3 mm over 1.5 mm: too low for any support
-layer under it, its second layer reaches 1.55 mm past its first (0.8 mm of skin, 0.0005 % of the
-print). Everything else must be held."""
 
 
 def slice_with_supports(name: str, **overrides: object) -> SliceResult:
@@ -43,7 +39,7 @@ def slice_with_supports(name: str, **overrides: object) -> SliceResult:
 def test_supported_model_prints_nothing_in_the_air_with_less_support_than_prusaslicer(name: str) -> None:
     result = slice_with_supports(name)
     check = check_printability(read_gcode(result.gcode.text), bridge_max_mm=10.0)
-    assert check.unsupported_mm <= UNSUPPORTED_SLACK_MM, check.summary()
+    assert check.unsupported_mm == 0.0, check.summary()
     report = result.report
     assert 0 < report["support_filament_mm"] <= PRUSA_SUPPORT_FILAMENT_MM[name], report["support_filament_mm"]
     assert report["support_volume_mm3"] > 0 and report["support_contact_mm2"] > 0
@@ -57,4 +53,4 @@ def test_tree_support_takes_at_least_30_percent_less_than_lines(name: str) -> No
     tree = tree_result.report["support_filament_mm"]
     assert tree <= 0.7 * lines, (tree, lines)
     check = check_printability(read_gcode(tree_result.gcode.text), bridge_max_mm=10.0)
-    assert check.unsupported_mm <= UNSUPPORTED_SLACK_MM, check.summary()
+    assert check.unsupported_mm == 0.0, check.summary()
