@@ -315,6 +315,13 @@ def test_skin_edges_over_sparse_infill_land_on_a_traced_line(held_up: int) -> No
         assert worst > 1.5 * W  # the support-free check's hanging reach
 
 
+def test_no_skin_edge_is_traced_without_infill_to_rest_on() -> None:
+    areas = [square(12)] * 8 + [square(12 - 1.0 * k) for k in range(1, 9)]
+    kw: dict[str, Any] = {"top_layers": 3, "bottom_layers": 3, "infill_density_ratio": 0.0}
+    held = plan(stack(areas), skin_edge_support_layers=1, **kw)
+    assert not any(extrusions(layer, Role.INFILL) for layer in held.layers)
+
+
 def test_sloped_walls_alone_get_no_traced_skin_edge() -> None:
     """A tapering block (0.1 mm in per layer, its top far above): the only uncovered band of a layer is
     under its walls, so no skin edge runs over the infill and nothing is traced."""

@@ -65,7 +65,7 @@ def _fill_pieces(
         s.infill_angle_deg,
         s.min_feature_mm,
     )
-    if skins_above:
+    if skins_above and s.infill_density_ratio > 0.0:  # with no infill there is nothing for a traced line to rest on
         lines = lines + skin_edge_lines(skins_above, [i.sparse for i in islands], width, max(width, s.min_feature_mm))
     infill = _by_island(count, lines, Role.INFILL, False, width)
     for n, extra in enumerate(_by_island(count, loops, Role.INFILL, True, width)):
