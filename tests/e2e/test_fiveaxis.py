@@ -105,9 +105,9 @@ def test_five_axis_takes_a_fifth_less_material_and_time_than_three_axis_with_sup
 def test_support_free_costs_little_beyond_the_part_itself(name: str, with_time: bool) -> None:
     """Within 10 % of the material (and 15 % of the time) of our 3-axis print with no support at all.
 
-    Not met yet, so only the material is held here (see the closing notes of issue 5): the spiral's
-    short layers, slowed to the minimum layer time, cost it 1.6x the time; pi_3mm's walls along its
-    bar ends' cut faces cost it 1.16x.
+    Only the material is held for two parts (see the closing notes of issue 5): the spiral's short
+    layers, slowed to the minimum layer time, cost it 1.6x the time; pi_3mm's walls along its bar ends'
+    cut faces cost it 1.1499x, inside 1.15 by too little for a test to hold.
     """
     savings = sliced(name)[0].report["baseline"]["savings"]
     assert savings["material_vs_no_supports_ratio"] <= 1.10, savings
