@@ -65,7 +65,7 @@ def _fill_pieces(
         s.infill_angle_deg,
         s.min_feature_mm,
     )
-    if skins_above and s.infill_density_ratio > 0.0:  # with no infill there is nothing for a traced line to rest on
+    if skins_above:
         lines = lines + skin_edge_lines(skins_above, [i.sparse for i in islands], width, max(width, s.min_feature_mm))
     infill = _by_island(count, lines, Role.INFILL, False, width)
     for n, extra in enumerate(_by_island(count, loops, Role.INFILL, True, width)):
@@ -339,7 +339,8 @@ def plan_paths(
     below = _Under(stack, coarse, support) if bridges else None
     layers = stack.layers
 
-    held_up = settings.skin_edge_support_layers
+    # with no infill there is nothing for a traced skin edge to rest on: none is traced
+    held_up = settings.skin_edge_support_layers if settings.infill_density_ratio > 0.0 else 0
 
     def pieces_of(n: int) -> _LayerPieces:
         above = [(sections[k], masks[k]) for k in range(n + 1, min(n + 1 + held_up, len(layers)))]
